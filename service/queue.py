@@ -13,22 +13,28 @@ has.  The spec (version 1)::
      "kind", "params" (complete), "width", "height", "tiles" (count), "tile_size",
      "keys": every key of the render (service.store.RedisStore.render_keys) plus
              "structure" and "structure_lock" (service.cache.structure_key),
-     "queue", "job_prefix", "lease_s", "max_attempts", "result_ttl_s",
+     "queue", "job_prefix", "lease_s", "batch_s", "max_attempts", "result_ttl_s",
      "structure_ttl_s", "job_timeout_s"}
 
 Tiles are pulled, not pushed.  The tile indices wait in the list
 ``keys["todo"]`` (tile i is core.render.tiles.tile_rects(...)[i]); the
 service enqueues ``Settings.slots_per_render`` tracing-slot jobs
-(``trace_tiles``), and each slot claims tiles one at a time -- pop from
-``todo``, add to ``running`` and take a lease, in one Lua step -- until the
-list is empty.  So a tile is always in exactly one of todo, running (leased)
-or done; RQ's per-job bookkeeping is paid once per slot, not per tile; and
-workers share a render tile by tile, however many there are.
+(``trace_tiles``), and each slot claims tiles in batches -- pop from
+``todo``, add to ``running`` and take a lease per tile, in one Lua step --
+until the list is empty.  So a tile is always in exactly one of todo, running
+(leased) or done; RQ's per-job bookkeeping is paid once per slot, not per
+tile; and workers share a render batch by batch, however many there are.  A
+batch holds as many tiles as trace in about ``batch_s`` (Settings.tile_batch_s,
+20 ms) at the slot's measured tile time, 1 to 64, so slow tiles still go one
+at a time to whichever worker is free.
 
-Completion is linear in the number of tiles: a worker that finishes a tile
-writes its result, SADDs the index to ``done`` and reads SCARD in one
-transaction; the one whose SADD completed the set enqueues the stitch.  No RQ
-``depends_on`` (which re-checks every parent on every finish).
+Completion is linear in the number of tiles: one Lua call per batch writes
+the batch's results, SADDs their indices to ``done``, reads SCARD and claims
+the next batch; the worker whose SADD completed the set enqueues the stitch.
+No RQ ``depends_on`` (which re-checks every parent on every finish).
+Progress (``tiles_done``) moves batch by batch; a cancel is seen by each
+slot at its next batch write, which claims nothing once the render is no
+longer queued, building or tracing.
 
 Job ids are ``job_prefix + unit + "-" + suffix`` with unit ``slot`` or
 ``stitch``, so the watchdog can tell what a queued job is.
@@ -118,6 +124,7 @@ class RQExecutor:
             "queue": s.queue,
             "job_prefix": f"{rid}-",
             "lease_s": s.lease_s,
+            "batch_s": s.tile_batch_s,
             "max_attempts": s.max_attempts,
             "result_ttl_s": s.result_ttl_s,
             "structure_ttl_s": s.structure_ttl_s,

@@ -65,6 +65,12 @@ class Settings(BaseSettings):
     slots_per_render: int = Field(32, ge=1)
     """Redis: tracing-slot jobs enqueued per render; each pulls tiles until none are
     left, so this caps how many workers share one render."""
+    tile_batch_s: float = Field(0.02, gt=0, le=1.0)
+    """Redis: trace time a worker aims at per batch of tiles.  A tracing slot
+    claims as many tiles as trace in this long at its measured mean tile time
+    (1 to 64; long tiles go one at a time), stores their results in one round
+    trip while the next batch traces, and sees progress and cancellation
+    once per batch."""
     job_timeout_s: int = Field(86400, ge=1)
     """RQ job timeout of one tracing slot, which runs until its render's todo list
     is empty (the structure build happens inside one).  Dead workers are found by

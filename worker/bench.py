@@ -109,7 +109,11 @@ def main(argv=None) -> int:
                       f"{done['timings']['total_s']:.2f} s")
     finally:
         worker.terminate()
-        worker.wait(20)
+        try:
+            worker.wait(20)
+        except subprocess.TimeoutExpired:  # RQ's teardown can wait out its pubsub thread's 60 s poll
+            worker.kill()
+            worker.wait(10)
         redis.flushdb()
     return 0
 

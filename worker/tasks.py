@@ -38,20 +38,62 @@ log = logging.getLogger("adagrid.worker")
 TERMINAL = ("done", "failed", "cancelled")
 LIVE = ("queued", "building", "tracing", "stitching")
 
-#: Claim up to ARGV[5] tiles of a render: pop them from KEYS[1] (todo), list
-#: them in KEYS[2] (running) and lease each (ARGV[1] lease prefix, ARGV[2]
-#: worker name, ARGV[3] lease ms), in one atomic step, so a tile is always in
-#: exactly one of todo, running (leased) or done.  HSETNX KEYS[3] first_start.
-CLAIM_LUA = """
-local out = {}
-for i = 1, tonumber(ARGV[5]) do
-  local t = redis.call('LPOP', KEYS[1])
-  if not t then break end
-  redis.call('SADD', KEYS[2], t)
-  redis.call('SET', ARGV[1] .. t, ARGV[2], 'PX', ARGV[3])
-  out[#out + 1] = t
+#: One round trip per batch of tiles (BATCH_LUA, atomic): store the results of
+#: the tiles just traced, count them done, and claim the next batch.
+#:
+#: KEYS: 1 render state hash, 2 todo, 3 running, 4 done.
+#: ARGV: 1 lease prefix, 2 tile prefix, 3 worker name, 4 lease ms, 5 result ttl s,
+#: 6 now (epoch s), 7 tiles of the render, 8 tiles to claim, 9 "1" when the
+#: structure is ready (a queued/building render becomes "tracing"), 10 summed
+#: trace seconds of the results, then 4 per result: index, rect "x0,y0,x1,y1",
+#: rgb bytes, stats JSON.
+#: Returns {tiles done, status, 1 if these results completed the set, claimed
+#: index, ...}; {-1, ""} when the render has expired.  A claimed tile moves
+#: from todo to running and gets this worker's lease (PX lease ms), so a tile is
+#: always in exactly one of todo, running (leased) or done; only a queued,
+#: building or tracing render gives out tiles, so a cancel stops every worker
+#: at its next batch.
+BATCH_LUA = """
+local status = redis.call('HGET', KEYS[1], 'status')
+if not status then return {-1, ''} end
+local n, added = (#ARGV - 10) / 4, 0
+if n > 0 then
+  local idx, leases = {}, {}
+  for r = 0, n - 1 do
+    local b = 11 + 4 * r
+    local key = ARGV[2] .. ARGV[b]
+    redis.call('HSET', key, 'rect', ARGV[b + 1], 'rgb', ARGV[b + 2], 'stats', ARGV[b + 3], 'by', ARGV[3])
+    redis.call('EXPIRE', key, ARGV[5])
+    idx[r + 1] = ARGV[b]
+    leases[r + 1] = ARGV[1] .. ARGV[b]
+  end
+  added = redis.call('SADD', KEYS[4], unpack(idx))
+  redis.call('EXPIRE', KEYS[4], ARGV[5])
+  redis.call('SREM', KEYS[3], unpack(idx))
+  redis.call('DEL', unpack(leases))
+  redis.call('HINCRBYFLOAT', KEYS[1], 'trace_s', ARGV[10])
+  redis.call('HSET', KEYS[1], 'last_progress', ARGV[6])
+  redis.call('HSETNX', KEYS[1], 'cache_hit', '1')
 end
-if #out > 0 then redis.call('HSETNX', KEYS[3], 'first_start', ARGV[4]) end
+local done = redis.call('SCARD', KEYS[4])
+if ARGV[9] == '1' and (status == 'queued' or status == 'building') then
+  redis.call('HSET', KEYS[1], 'status', 'tracing')
+  status = 'tracing'
+end
+local out = {done, status, (added > 0 and done == tonumber(ARGV[7])) and 1 or 0}
+if status == 'queued' or status == 'building' or status == 'tracing' then
+  for i = 1, tonumber(ARGV[8]) do
+    local t = redis.call('LPOP', KEYS[2])
+    if not t then break end
+    redis.call('SADD', KEYS[3], t)
+    redis.call('SET', ARGV[1] .. t, ARGV[3], 'PX', ARGV[4])
+    out[#out + 1] = t
+  end
+  if #out > 3 then
+    redis.call('EXPIRE', KEYS[3], ARGV[5])
+    redis.call('HSETNX', KEYS[1], 'first_start', ARGV[6])
+  end
+end
 return out
 """
 
@@ -69,6 +111,8 @@ return 0
 """
 
 _PIPELINE_TILES = 256  #: tile results read per round trip when stitching
+MAX_BATCH = 64  #: most tiles one batch claims (bounds one BATCH_LUA call's arguments)
+DEFAULT_BATCH_S = 0.02  #: trace time a batch aims at when the spec has no ``batch_s`` (Settings.tile_batch_s)
 
 
 def warm_up() -> float:
@@ -87,10 +131,9 @@ class WorkerState:
         self.specs = ByteLRU(64)  # spec key -> spec dict
         self.scenes = ByteLRU(4)  # scene id -> Scene
         self.structures = ByteLRU(structure_bytes, lambda s: s.nbytes)
-        self.tracing = ByteLRU(256)  # render ids this worker has moved to "tracing"
         self.leases = LeaseKeeper()
-        # Tile results are written by this thread while the next tile traces
-        # (the kernels release the GIL), so the round trip costs no trace time.
+        # Batch results are written (and the next batch claimed) by this thread
+        # while the next batch traces (the kernels release the GIL).
         self.writer = ThreadPoolExecutor(1, thread_name_prefix="adagrid-result")
 
     def spec(self, redis, spec_key: str) -> dict | None:
@@ -193,10 +236,52 @@ def _camera(spec: dict):
                   hither=float(c["hither"]), width=int(c["width"]), height=int(c["height"]))
 
 
+def batch_size(traced_s: float, traced_n: int, target_s: float) -> int:
+    """Tiles to claim next: as many as trace in about ``target_s`` at the mean
+    trace time of the tiles this slot has traced so far (1 before the first),
+    between 1 and MAX_BATCH.  Long tiles go one at a time, so a render of slow
+    tiles still spreads over every worker; short tiles share a round trip."""
+    if traced_n == 0:
+        return 1
+    if traced_s <= 0:
+        return MAX_BATCH
+    return max(1, min(MAX_BATCH, int(target_s * traced_n / traced_s)))
+
+
+def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool) -> tuple:
+    """Run BATCH_LUA: store ``results`` [(index, rect, rgb, stats, trace_s), ...]
+    and claim ``claim`` tiles, in one round trip.  Returns (tiles done,
+    status or None when the render expired, these results completed the set,
+    [claimed tile, ...]).  The claimed tiles' leases are renewed from here on,
+    the stored tiles' no longer."""
+    keys = spec["keys"]
+    args = [keys["lease"], keys["tile"], name, max(1, int(spec["lease_s"] * 1000)), int(spec["result_ttl_s"]),
+            time.time(), int(spec["tiles"]), int(claim), "1" if ready else "0", sum(r[4] for r in results)]
+    for index, rect, rgb, stats, _ in results:
+        args += [index, "{},{},{},{}".format(*rect), np.ascontiguousarray(rgb, dtype="<f4").tobytes(),
+                 json.dumps(stats)]
+    out = script(keys=[keys["state"], keys["todo"], keys["running"], keys["done"]], args=args)
+    for index, *_ in results:
+        STATE.leases.release(f"{keys['lease']}{index}")
+    claimed = [int(t) for t in out[3:]]
+    for t in claimed:
+        STATE.leases.hold_forever(script.registered_client, f"{keys['lease']}{t}", spec["lease_s"])
+    if int(out[0]) < 0:
+        return 0, None, False, []
+    return int(out[0]), out[1].decode(), bool(out[2]), claimed
+
+
 def trace_tiles(spec_key: str) -> dict:
-    """A tracing slot of a render: claim tiles from its ``todo`` list one at a
-    time (claim and lease in one atomic step), trace each and store its result
-    as it finishes, until the list is empty.  The worker whose tile completes
+    """A tracing slot of a render: claim tiles from its ``todo`` list in
+    batches, trace them, store their results, until the list is empty.
+
+    One BATCH_LUA round trip per batch stores the batch's results (tile
+    hashes, ``done``, progress, trace time, leases dropped) and claims the
+    next batch.  It runs on the result thread while the next batch traces
+    (the kernels release the GIL), so a slot holds the batch it traces plus
+    the one claimed ahead, each tile under its own lease.  Batches are sized
+    by ``batch_size`` to about ``spec["batch_s"]`` of trace time, so progress
+    and cancellation are seen every batch.  The worker whose batch completes
     the set enqueues the stitch."""
     from core.render.options import RenderOptions
     from core.render.tiles import render_tile as trace_tile
@@ -206,59 +291,61 @@ def trace_tiles(spec_key: str) -> dict:
     spec = STATE.spec(redis, spec_key)
     if spec is None:
         return {"skipped": "the render expired"}
-    keys, rid = spec["keys"], spec["render_id"]
-    status = redis.hget(keys["state"], "status")
-    if status is None or status.decode() in TERMINAL:
-        return {"skipped": "render finished"}
-
+    keys = spec["keys"]
     name = _worker_name()
-    claim = redis.register_script(CLAIM_LUA)
-    claim_args = [keys["lease"], name, max(1, int(spec["lease_s"] * 1000)), time.time()]
-    # One tile claimed ahead: the next claim rides on the previous tile's result write.
-    queue = [int(t) for t in claim(keys=[keys["todo"], keys["running"], keys["state"]], args=[*claim_args, 2])]
-    if not queue:
+    script = redis.register_script(BATCH_LUA)
+    target_s = float(spec.get("batch_s", DEFAULT_BATCH_S))
+    _, status, _, current = _batch(script, spec, name, [], 1, False)
+    if status is None or status in TERMINAL:
+        return {"skipped": "render finished"}
+    if not current:
         return {"skipped": "no tiles left"}
-    leases = [f"{keys['lease']}{t}" for t in queue]
-    traced, stitch_now = [], False
+    traced, traced_s, stitch_now, ahead = [], 0.0, False, None
     try:
-        with STATE.leases.hold(redis, leases, spec["lease_s"]):
-            # Structure: this worker's memory, else Redis, else built once under the lock.
-            scene = STATE.scene(redis, spec)
-            structure, built, build_s = fetch_or_build(
-                redis, spec, scene, STATE.structures, STATE.leases,
-                on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
-            )
-            if built:
-                redis.hset(keys["state"], mapping={"cache_hit": "0", "build_s": build_s})
-            if rid not in STATE.tracing:
-                _transition(redis, keys["state"], "tracing", ("queued", "building"))
-                STATE.tracing.put(rid, True)
-            camera, options = _camera(spec), RenderOptions.from_dict(spec["options"])
-            rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
+        # Structure: this worker's memory, else Redis, else built once under the lock.
+        scene = STATE.scene(redis, spec)
+        structure, built, build_s = fetch_or_build(
+            redis, spec, scene, STATE.structures, STATE.leases,
+            on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
+        )
+        if built:
+            redis.hset(keys["state"], mapping={"cache_hit": "0", "build_s": build_s})
+        camera, options = _camera(spec), RenderOptions.from_dict(spec["options"])
+        rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
+        # The first look-ahead claim also moves the render to "tracing".
+        ahead = STATE.writer.submit(_batch, script, spec, name, [], 1, True)
 
-            pending = []  # result writes whose claimed next tile is not taken yet
-            while queue or pending:
-                if not queue:
-                    done, nxt = pending.pop(0).result()
-                    stitch_now |= done
-                    if nxt is not None:
-                        STATE.leases.hold_forever(redis, f"{keys['lease']}{nxt}", spec["lease_s"])
-                        queue.append(nxt)
-                    continue
-                index = queue.pop(0)
+        while current or ahead is not None:
+            results = []
+            for index in current:
+                if _stopped(ahead):  # cancelled or failed meanwhile: trace no more of this batch
+                    break
                 x0, y0, x1, y1 = rects[index]
                 t0 = time.perf_counter()
                 rgb, stats = trace_tile(scene, structure, camera, x0, y0, x1, y1, options)
                 trace_s = time.perf_counter() - t0
-                pending.append(STATE.writer.submit(_write_tile, redis, spec, claim, claim_args, index,
-                                                   rects[index], rgb, stats, trace_s, name))
+                results.append((index, rects[index], rgb, stats, trace_s))
                 traced.append(index)
+                traced_s += trace_s
+            untraced, nxt = current[len(results):], []
+            if ahead is not None:  # the previous batch's write: done while this batch traced
+                _, status, completed, nxt = ahead.result()
+                ahead = None
+                stitch_now |= completed
+            if untraced:
+                _end_units_now(redis, spec, [str(t) for t in untraced])
+            if results:
+                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE else 0
+                ahead = STATE.writer.submit(_batch, script, spec, name, results, claim, True)
+            current = nxt
     except AdagridError as err:  # the user's input: retrying cannot help
-        _abandon(redis, spec, queue)
+        _settle(ahead)
+        _abandon(redis, spec, current)
         _fail(redis, spec, str(err))
         return {"failed": str(err)}
     except BaseException as err:
-        _abandon(redis, spec, queue)
+        _settle(ahead)
+        _abandon(redis, spec, current)
         if _final_attempt() and not isinstance(err, (KeyboardInterrupt, SystemExit)):
             _fail(redis, spec, f"tracing failed on its last attempt: {type(err).__name__}: {err}")
         raise
@@ -269,43 +356,39 @@ def trace_tiles(spec_key: str) -> dict:
     return {"tiles": traced}
 
 
+def _stopped(future) -> bool:
+    """A finished batch write reports the render cancelled, failed or expired."""
+    if future is None or not future.done() or future.exception() is not None:
+        return False
+    return future.result()[1] not in LIVE
+
+
+def _settle(future) -> None:
+    """Wait for a batch write in flight (its claims must be known before they
+    are given back); its own failure changes nothing."""
+    if future is not None:
+        try:
+            future.result()
+        except BaseException:
+            pass
+
+
 def _abandon(redis, spec: dict, tiles) -> None:
-    """Give claimed but untraced tiles back to ``todo`` (on an error, so a retry finds them)."""
+    """Give claimed but unstored tiles back to ``todo`` (on an error, so a
+    retry finds them): ``tiles`` and every running tile leased by this worker."""
     keys = spec["keys"]
-    running = [int(u) for u in redis.smembers(keys["running"]) if u != b"stitch"]
-    mine = [t for t in running if redis.get(f"{keys['lease']}{t}") == _worker_name().encode()]
+    running = [u for u in redis.smembers(keys["running"]) if u != b"stitch"]
+    pipe = redis.pipeline(transaction=False)
+    for u in running:
+        pipe.get(f"{keys['lease']}{u.decode()}")
+    me = _worker_name().encode()
+    mine = [int(u) for u, holder in zip(running, pipe.execute()) if holder == me]
     tiles = sorted(set(tiles) | set(mine))
     if tiles:
         pipe = redis.pipeline(transaction=True)
         pipe.lpush(keys["todo"], *tiles)
         _end_units(pipe, spec, [str(t) for t in tiles])
         pipe.execute()
-
-
-def _write_tile(redis, spec, claim, claim_args, index, rect, rgb, stats, trace_s, name):
-    """Store one tile's result, progress and completion, and claim the next
-    tile, in one transaction and one round trip.  Returns (this tile completed
-    the render's set, the next tile claimed or None)."""
-    keys, ttl = spec["keys"], int(spec["result_ttl_s"])
-    unit = str(index)
-    rgb = np.ascontiguousarray(rgb, dtype="<f4")
-    tile_key = f"{keys['tile']}{index}"
-    STATE.leases.release(f"{keys['lease']}{unit}")
-    pipe = redis.pipeline(transaction=True)
-    pipe.hset(tile_key, mapping={"rgb": rgb.tobytes(), "stats": json.dumps(stats),
-                                 "rect": "{},{},{},{}".format(*rect), "by": name})
-    pipe.expire(tile_key, ttl)
-    pipe.sadd(keys["done"], index)
-    pipe.scard(keys["done"])
-    pipe.expire(keys["done"], ttl)
-    pipe.hincrbyfloat(keys["state"], "trace_s", trace_s)
-    pipe.hset(keys["state"], "last_progress", time.time())
-    pipe.hsetnx(keys["state"], "cache_hit", "1")
-    _end_units(pipe, spec, [unit])
-    claim(keys=[keys["todo"], keys["running"], keys["state"]], args=[*claim_args[:3], time.time(), 1], client=pipe)
-    out = pipe.execute()
-    nxt = out[-1]
-    return bool(out[2]) and out[3] == spec["tiles"], (int(nxt[0]) if nxt else None)
 
 
 def stitch(spec_key: str) -> dict:
