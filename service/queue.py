@@ -61,6 +61,7 @@ import logging
 import secrets
 import threading
 import time
+from datetime import datetime, timezone
 
 from redis.exceptions import RedisError
 from rq import Queue, Retry, Worker
@@ -153,10 +154,19 @@ class RQExecutor:
         return ok
 
     def health(self) -> dict:
+        """Workers of the queue whose heartbeat is fresh (``count``, ``names``),
+        and those RQ still lists but that have not beaten for
+        ``Settings.worker_fresh_s`` (``stale``: dead, or not ``adagrid worker``)."""
         try:
             workers = Worker.all(queue=self.queue)
-            return {"kind": "rq", "queue": self.queue.name, "count": len(workers),
-                    "reachable": len(workers) > 0, "queued_jobs": self.queue.count}
+            now = datetime.now(timezone.utc)
+            fresh, stale = [], []
+            for w in workers:
+                beat = w.last_heartbeat
+                ok = beat is not None and (now - beat).total_seconds() <= self.settings.worker_fresh_s
+                (fresh if ok else stale).append(w.name)
+            return {"kind": "rq", "queue": self.queue.name, "count": len(fresh), "names": sorted(fresh),
+                    "stale": sorted(stale), "reachable": bool(fresh), "queued_jobs": self.queue.count}
         except RedisError as err:
             return {"kind": "rq", "queue": self.queue.name, "reachable": False, "error": type(err).__name__}
 

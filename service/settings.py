@@ -62,6 +62,12 @@ class Settings(BaseSettings):
     max_attempts: int = Field(3, ge=1)
     """Times a tile may be started (failures and lost workers together) before
     the render fails with the reason."""
+    worker_fresh_s: float = Field(15.0, gt=0)
+    """Redis: GET /v1/health counts a worker as alive while its last heartbeat
+    is younger than this.  ``adagrid worker`` beats every 5 s, during jobs too
+    (``--heartbeat`` / ADAGRID_WORKER_HEARTBEAT_S: keep it well under this), so
+    a killed worker drops out of the count within this bound, not after RQ's
+    registry expiry (worker_ttl + 60 s, 8 minutes by default)."""
     slots_per_render: int = Field(32, ge=1)
     """Redis: tracing-slot jobs enqueued per render; each pulls tiles until none are
     left, so this caps how many workers share one render."""

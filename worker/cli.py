@@ -7,6 +7,7 @@ import logging
 import os
 
 DEFAULT_REDIS = "redis://localhost:6379/0"
+HEARTBEAT_S = 5.0  #: default seconds between heartbeats (Settings.worker_fresh_s, 15 s, is three of them)
 
 
 def register(subparsers) -> None:
@@ -24,6 +25,9 @@ def register(subparsers) -> None:
     p.add_argument("--burst", action="store_true", help="exit when the queue is empty")
     p.add_argument("--threads", type=int, default=None, help="numba threads per tile (default: all cores)")
     p.add_argument("--name", default=None, help="worker name shown by `rq info` (default: random)")
+    p.add_argument("--heartbeat", type=float, default=None, metavar="S",
+                   help=f"seconds between heartbeats, also during a job (default: $ADAGRID_WORKER_HEARTBEAT_S, "
+                        f"else {HEARTBEAT_S:g}); keep it under the service's ADAGRID_WORKER_FRESH_S")
     p.add_argument("--verbose", action="store_true", help="log every job (RQ's INFO lines)")
     p.set_defaults(func=_work)
 
@@ -34,12 +38,16 @@ def _work(args: argparse.Namespace) -> int:
     from rq.serializers import JSONSerializer
 
     from core.render.tiles import num_threads
+    from worker.lease import Heartbeat
     from worker.tasks import warm_up
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     log = logging.getLogger("adagrid.worker")
     url = args.redis or os.environ.get("ADAGRID_REDIS_URL") or DEFAULT_REDIS
     name = args.queue or os.environ.get("ADAGRID_QUEUE") or "adagrid"
+    every = args.heartbeat if args.heartbeat is not None else float(os.environ.get("ADAGRID_WORKER_HEARTBEAT_S") or HEARTBEAT_S)
+    if not every > 0:
+        raise SystemExit(f"adagrid worker: heartbeat {every:g} s: give a positive number of seconds")
     redis = Redis.from_url(url)
     redis.ping()  # fail fast, with redis' own message, when the server is not there
 
@@ -48,5 +56,6 @@ def _work(args: argparse.Namespace) -> int:
         log.info("kernels ready in %.2f s", warm_up())
         queue = Queue(name, connection=redis, serializer=JSONSerializer)
         w = SimpleWorker([queue], connection=redis, serializer=JSONSerializer, name=args.name)
-        w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
+        with Heartbeat(w, every):
+            w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
     return 0

@@ -81,3 +81,53 @@ class LeaseKeeper:
                     pass
             self._wake.wait(period)
             self._wake.clear()
+
+
+#: KEYS[1] the RQ worker hash, ARGV[1] timestamp, ARGV[2] ttl s: refresh
+#: ``last_heartbeat`` only while the hash exists and records no death, so a
+#: beat never creates the hash before RQ registers the worker or after it left.
+BEAT_LUA = """
+if redis.call('EXISTS', KEYS[1]) == 0 or redis.call('HEXISTS', KEYS[1], 'death') == 1 then return 0 end
+redis.call('HSET', KEYS[1], 'last_heartbeat', ARGV[1])
+redis.call('EXPIRE', KEYS[1], ARGV[2])
+return 1
+"""
+
+
+class Heartbeat:
+    """Stamps an RQ worker's ``last_heartbeat`` every ``every_s`` seconds from
+    a daemon thread, also while a job runs (RQ's SimpleWorker beats only
+    between jobs, and idle only every ``worker_ttl - 15`` s), so the service's
+    health check can tell a live worker from a dead one by the stamp's age
+    (Settings.worker_fresh_s)."""
+
+    def __init__(self, worker, every_s: float):
+        from rq.utils import utcformat
+
+        self._worker, self._every, self._format = worker, float(every_s), utcformat
+        self._script = worker.connection.register_script(BEAT_LUA)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="adagrid-heartbeat", daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def beat(self) -> bool:
+        """One stamp now; False when the worker hash is absent or dead."""
+        from datetime import datetime, timezone
+
+        ttl = int(self._worker.worker_ttl + 60)
+        stamp = self._format(datetime.now(timezone.utc))
+        return bool(self._script(keys=[self._worker.key], args=[stamp, ttl]))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._every):
+            try:
+                self.beat()
+            except Exception:  # a Redis hiccup: the next beat may succeed
+                pass

@@ -17,6 +17,7 @@ import pytest
 
 REDIS_URL = "redis://127.0.0.1:6379/13"
 WORKER_START_S = 180  #: kernels may compile from cold on a fresh checkout
+HEARTBEAT_S = 0.25  #: the test workers' heartbeat (the tests' Settings.worker_fresh_s is a few of them)
 
 
 def _redis_or_skip():
@@ -50,8 +51,9 @@ class Workers:
         self.redis, self.queue = redis, queue
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str) -> None:
-        cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", self.queue, "--name", name]
+    def start(self, name: str, heartbeat_s: float = HEARTBEAT_S) -> None:
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", self.queue, "--name", name,
+               "--heartbeat", str(heartbeat_s)]
         log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
 

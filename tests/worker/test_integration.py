@@ -25,12 +25,14 @@ from tests.worker.conftest import REDIS_URL
 
 KEY_A, KEY_B = {"X-API-Key": "alpha"}, {"X-API-Key": "beta"}
 PREFIX = "adagrid-test:"
+FRESH_S = 1.5  #: Settings.worker_fresh_s of these tests: six heartbeats of the test workers
 
 
 @pytest.fixture(scope="module")
 def client(workers):
     settings = Settings(redis_url=REDIS_URL, queue=workers.queue, key_prefix=PREFIX, api_keys=["alpha", "beta"],
-                        lease_s=1.5, watchdog_interval_s=0.25, max_pixels=200_000, max_upload_bytes=100_000)
+                        lease_s=1.5, watchdog_interval_s=0.25, max_pixels=200_000, max_upload_bytes=100_000,
+                        worker_fresh_s=FRESH_S)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         yield c
 
@@ -58,6 +60,22 @@ def test_health_sees_redis_and_both_workers(client):
     body = client.get("/v1/health").json()
     assert body["status"] == "ok" and body["mode"] == "redis"
     assert body["redis"]["reachable"] and body["workers"]["count"] >= 2
+    assert {"w1", "w2"} <= set(body["workers"]["names"]) and body["workers"]["stale"] == []
+
+
+def test_health_stops_counting_a_sigkilled_worker_within_the_fresh_bound(client, workers, redis_db):
+    workers.start("w3")
+    workers.wait_ready(["w3"])
+    time.sleep(2 * FRESH_S)  # longer than the bound: only heartbeats keep it counted
+    assert "w3" in client.get("/v1/health").json()["workers"]["names"]
+    workers.kill("w3")
+    killed = time.monotonic()
+    while "w3" in (body := client.get("/v1/health").json()["workers"])["names"]:
+        assert time.monotonic() - killed < FRESH_S + 1.0, body
+        time.sleep(0.05)
+    # RQ still lists it (its registry entry lives for worker_ttl + 60 s): stale, not alive.
+    assert "w3" in body["stale"] and redis_db.exists("rq:worker:w3")
+    assert {"w1", "w2"} <= set(body["names"])
 
 
 def test_two_views_second_hits_the_cache_two_workers_share(client):
