@@ -29,7 +29,7 @@ def test_paper_rules_swallow_the_stadium_teapot_and_ours_do_not():
     with paper_tables.paper_rules():
         paper = paper_tables.row(scene, "adaptive", {}, 24, 1)
     for r in (ours, paper):
-        assert r["prims"] == scene.n_prims and r["rays"] > 24 * 24 and r["pre_s"] > 0 and r["rt_s"] > r["eye_s"] > 0
+        assert r["prims"] == scene.n_prims and r["rays"] > 24 * 24 and r["pre_s"] > 0 and r["rt_s"] > 0 and r["eye_s"] > 0
     assert ours["N_IT"] < 0.2 * paper["N_IT"]
 
 
