@@ -15,6 +15,11 @@ PJIT = dict(JIT, parallel=True)
 #: loop (measured on the sphere test).  Never use it on a function that
 #: allocates or returns an array.
 KERNEL = dict(JIT, _nrt=False)
+#: Small hot kernels called in the innermost loops (primitive tests, DDA set-up):
+#: inlined at numba-IR level into every caller.  Left to LLVM, a call that
+#: passes arrays costs ~10 words per array argument and LLVM often declines to
+#: inline across numba's per-function modules.
+INLINE = dict(KERNEL, inline="always")
 
 
 def _drop_stale_caches() -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from core._jit import JIT
+from core.accel.layout import grid_cells
 
 EPS_EXTENT = 1e-9  #: pad per unit of the grid box's largest edge
 EPS_COORD = 1e-12  #: pad per unit of the largest absolute coordinate (about 4500 ulps)
@@ -250,3 +251,5 @@ def check_grid_accel(accel, n_prims: int) -> None:
     for ok, message in checks:
         if not ok:
             raise ValueError(f"invalid grid accel: {message}")
+    if accel.grid_cell.shape != (G, 6) or not np.array_equal(accel.grid_cell, grid_cells(accel.grid_box, accel.grid_res)):
+        raise ValueError("invalid grid accel: grid_cell must be the voxel edges of grid_box / grid_res and their reciprocals")

@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import JIT, KERNEL
+from core._jit import INLINE, JIT, KERNEL
 
 INF = np.inf
 
@@ -37,7 +37,7 @@ INF = np.inf
 # --- triangles ---------------------------------------------------------------
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def woop_setup(dx, dy, dz):
     """Per-ray constants of the watertight test: ``(kx, ky, kz, sx, sy, sz)``.
 
@@ -65,7 +65,7 @@ def woop_setup(dx, dy, dz):
     return kx, ky, kz, dkx / dkz, dky / dkz, 1.0 / dkz
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def hit_triangle_pre(tri, i, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax):
     """Watertight test of triangle ``tri[i]`` (float64 (nt, 3, 3)) with the
     per-ray constants of ``woop_setup``; t in (tmin, tmax) or inf."""
@@ -115,7 +115,7 @@ def hit_triangle(tri, i, ox, oy, oz, dx, dy, dz, tmin, tmax):
 # --- spheres -----------------------------------------------------------------
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def hit_sphere(sph, inside, i, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Sphere ``sph[i]`` (float64 (ns, 4): centre, radius) with flag
     ``inside[i]`` (uint8); t in (tmin, tmax) or inf."""

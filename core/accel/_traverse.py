@@ -41,7 +41,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import JIT, KERNEL
+from core._jit import INLINE, JIT, KERNEL
 from core.accel._bvh_kernels import bvh_any, bvh_closest
 from core.accel._prims import hit_cone, hit_prim_pre, hit_sphere, hit_triangle_pre, woop_setup
 from core.accel.layout import (
@@ -99,25 +99,26 @@ def _kind_of(nt, ns, p):
     return 2
 
 
-@njit(**KERNEL)
-def slab(box, g, ox, oy, oz, dx, dy, dz, tmin, tmax):
+@njit(**INLINE)
+def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
     """Ray against box ``box[g]`` (lo xyz, hi xyz) within [tmin, tmax]:
-    ``(hit, t_enter, t_exit)``.  A zero (or -0.0) direction component
-    constrains only through the origin's position on that axis."""
+    ``(hit, t_enter, t_exit)``; ``ix, iy, iz`` are the reciprocals of the
+    ray's direction components (``inv_dir``).  A zero (or -0.0) direction
+    component (reciprocal inf) constrains only through the origin's position
+    on that axis."""
     t0 = -INF
     t1 = INF
     o = (ox, oy, oz)
-    d = (dx, dy, dz)
+    inv = (ix, iy, iz)
     for a in range(3):
         lo = box[g, a]
         hi = box[g, a + 3]
-        if d[a] == 0.0:
+        if math.isinf(inv[a]):
             if o[a] < lo or o[a] > hi:
                 return False, tmin, tmax
         else:
-            inv = 1.0 / d[a]
-            ta = (lo - o[a]) * inv
-            tb = (hi - o[a]) * inv
+            ta = (lo - o[a]) * inv[a]
+            tb = (hi - o[a]) * inv[a]
             if ta > tb:
                 ta, tb = tb, ta
             if ta > t0:
@@ -133,23 +134,27 @@ def slab(box, g, ox, oy, oz, dx, dy, dz, tmin, tmax):
     return t0 <= t1, t0, t1
 
 
-@njit(**KERNEL)
-def _axis_setup(lo, hi, r, o, d, t0, p):
-    """DDA set-up on one axis at the entry point coordinate p = o + t0 d:
+@njit(**INLINE)
+def inv_dir(d):
+    """Reciprocal of a direction component: inf (of d's sign) for 0.0 and -0.0."""
+    return 1.0 / d
+
+
+@njit(**INLINE)
+def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
+    """DDA set-up on one axis of a grid from ``lo`` with ``r`` voxels of edge
+    ``cs`` (reciprocal ``inv_cs``, 0 for a zero edge), at the entry point
+    coordinate p = o + t0 d, with ``inv`` = 1 / d (``inv_dir``):
     (voxel index, tMax, tDelta)."""
-    cs = (hi - lo) / r
-    if cs > 0.0:
-        i = int(math.floor((p - lo) / cs))
-        if i < 0:
-            i = 0
-        elif i > r - 1:
-            i = r - 1
-    else:
+    i = int(math.floor((p - lo) * inv_cs))
+    if i < 0:
         i = 0
-    if d > 0.0:
-        return i, t0 + (lo + (i + 1) * cs - p) / d, cs / d
-    if d < 0.0:
-        return i, t0 + (lo + i * cs - p) / d, -cs / d
+    elif i > r - 1:
+        i = r - 1
+    if inv > 0.0 and inv < INF:
+        return i, t0 + (lo + (i + 1) * cs - p) * inv, cs * inv
+    if inv < 0.0 and inv > -INF:
+        return i, t0 + (lo + i * cs - p) * inv, -cs * inv
     return i, INF, INF
 
 
@@ -206,6 +211,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     cnt = scratch.counters
     grid_box = acc.grid_box
     grid_res = acc.grid_res
+    grid_cell = acc.grid_cell
     grid_cell0 = acc.grid_cell0
     cell_start = acc.cell_start
     items = acc.items
@@ -213,6 +219,9 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     stamp = scratch.ray_id[0]
     cnt[STAT_QUERIES] += 1
     kx, ky, kz, wsx, wsy, wsz = woop_setup(dx, dy, dz)
+    idx = inv_dir(dx)
+    idy = inv_dir(dy)
+    idz = inv_dir(dz)
     stx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
     sty = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
     stz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)
@@ -228,23 +237,26 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     n_tri = 0
     n_sph = 0
     n_cone = 0
+    n_steps = 0
+    n_empty = 0
+    n_entries = 0
 
     # --- Enter the root grid.
-    ok, t0, t1 = slab(grid_box, 0, ox, oy, oz, dx, dy, dz, tmin, tmax)
+    ok, t0, t1 = slab(grid_box, 0, ox, oy, oz, idx, idy, idz, tmin, tmax)
     if not ok:
         return INF, -1
     g = 0
     rx = grid_res[0, 0]
     ry = grid_res[0, 1]
     rz = grid_res[0, 2]
-    ix, tmx, tdx = _axis_setup(grid_box[0, 0], grid_box[0, 3], rx, ox, dx, t0, ox + t0 * dx)
-    iy, tmy, tdy = _axis_setup(grid_box[0, 1], grid_box[0, 4], ry, oy, dy, t0, oy + t0 * dy)
-    iz, tmz, tdz = _axis_setup(grid_box[0, 2], grid_box[0, 5], rz, oz, dz, t0, oz + t0 * dz)
+    ix, tmx, tdx = _axis_setup(grid_box[0, 0], grid_cell[0, 0], grid_cell[0, 3], rx, idx, t0, ox + t0 * dx)
+    iy, tmy, tdy = _axis_setup(grid_box[0, 1], grid_cell[0, 1], grid_cell[0, 4], ry, idy, t0, oy + t0 * dy)
+    iz, tmz, tdz = _axis_setup(grid_box[0, 2], grid_cell[0, 2], grid_cell[0, 5], rz, idz, t0, oz + t0 * dz)
     t_gexit = t1
     t_vin = t0
     steps_left = rx + ry + rz + 3
     cell0 = grid_cell0[0]
-    cnt[STAT_GRID_ENTRIES] += 1
+    n_entries += 1
     depth = 0
     cursor = -1
     end = -1
@@ -255,9 +267,9 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             c = cell0 + (iz * ry + iy) * rx + ix
             cursor = cell_start[c]
             end = cell_start[c + 1]
-            cnt[STAT_STEPS] += 1
+            n_steps += 1
             if cursor == end:
-                cnt[STAT_EMPTY] += 1
+                n_empty += 1
         t_vexit = min(tmx, tmy, tmz, t_gexit)
 
         # --- Test the voxel's items from the cursor on.
@@ -314,7 +326,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             ):
                 continue
             mailbox[n_prims + cg] = stamp
-            ok, c0, c1 = slab(grid_box, cg, ox, oy, oz, dx, dy, dz, tmin, t_best)
+            ok, c0, c1 = slab(grid_box, cg, ox, oy, oz, idx, idy, idz, tmin, t_best)
             if not ok or depth + 1 >= STACK:
                 continue  # (the builders reject hierarchies deeper than STACK)
             # Push the parent's frame; it resumes at the voxel's next item.
@@ -338,14 +350,14 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             rx = grid_res[g, 0]
             ry = grid_res[g, 1]
             rz = grid_res[g, 2]
-            ix, tmx, tdx = _axis_setup(grid_box[g, 0], grid_box[g, 3], rx, ox, dx, c0, ox + c0 * dx)
-            iy, tmy, tdy = _axis_setup(grid_box[g, 1], grid_box[g, 4], ry, oy, dy, c0, oy + c0 * dy)
-            iz, tmz, tdz = _axis_setup(grid_box[g, 2], grid_box[g, 5], rz, oz, dz, c0, oz + c0 * dz)
+            ix, tmx, tdx = _axis_setup(grid_box[g, 0], grid_cell[g, 0], grid_cell[g, 3], rx, idx, c0, ox + c0 * dx)
+            iy, tmy, tdy = _axis_setup(grid_box[g, 1], grid_cell[g, 1], grid_cell[g, 4], ry, idy, c0, oy + c0 * dy)
+            iz, tmz, tdz = _axis_setup(grid_box[g, 2], grid_cell[g, 2], grid_cell[g, 5], rz, idz, c0, oz + c0 * dz)
             t_gexit = c1
             t_vin = c0
             steps_left = rx + ry + rz + 3
             cell0 = grid_cell0[g]
-            cnt[STAT_GRID_ENTRIES] += 1
+            n_entries += 1
             cursor = -1
             descended = True
             break
@@ -408,12 +420,15 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     cnt[STAT_TESTS_TRI] += n_tri
     cnt[STAT_TESTS_SPHERE] += n_sph
     cnt[STAT_TESTS_CONE] += n_cone
+    cnt[STAT_STEPS] += n_steps
+    cnt[STAT_EMPTY] += n_empty
+    cnt[STAT_GRID_ENTRIES] += n_entries
     if p_best < 0:
         return INF, -1
     return t_best, p_best
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def closest_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Nearest hit in (tmin, tmax): (t float, prim int), (inf, -1) on a miss.
 
@@ -426,7 +441,7 @@ def closest_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     return brute_closest(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax)
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def any_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """True if anything is hit in (tmin, tmax) (shadow rays); stops at the first hit."""
     if acc.kind[0] == KIND_GRID:

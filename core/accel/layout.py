@@ -24,6 +24,9 @@ kind does not use are empty arrays):
   - ``grid_res``    int64 (G, 3): voxels per axis, each >= 1.
   - ``grid_cell0``  int64 (G,): index of grid g's first voxel in ``cell_start``;
     voxel (ix, iy, iz) of g is ``grid_cell0[g] + (iz * ry + iy) * rx + ix``.
+  - ``grid_cell``   float64 (G, 6): voxel edge lengths (hi - lo) / res per
+    axis, then their reciprocals (0 for a zero edge), derived from grid_box
+    and grid_res by ``make_accel``, so the traversal never divides.
   - ``grid_level``  int64 (G,): 0 for a local grid (a merged box), k >= 1 for
     a subvoxel grid k levels below its local grid (statistics only).
   - ``cell_start``  int64 (C + 1,): voxel c lists ``items[cell_start[c]:cell_start[c+1]]``.
@@ -55,7 +58,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  #: 2: grid_cell
 
 KIND_BRUTE = 0
 KIND_GRID = 1
@@ -93,6 +96,7 @@ class Accel(NamedTuple):
     grid_box: np.ndarray
     grid_res: np.ndarray
     grid_cell0: np.ndarray
+    grid_cell: np.ndarray
     grid_level: np.ndarray
     cell_start: np.ndarray
     items: np.ndarray
@@ -126,8 +130,16 @@ def geometry_of(scene) -> Geometry:
     return g
 
 
+def grid_cells(grid_box: np.ndarray, grid_res: np.ndarray) -> np.ndarray:
+    """``grid_cell`` of the given grids: (G, 6) voxel edges, then reciprocals."""
+    cs = (grid_box[:, 3:] - grid_box[:, :3]) / grid_res
+    inv = np.divide(1.0, cs, out=np.zeros_like(cs), where=cs > 0.0)
+    return np.ascontiguousarray(np.concatenate([cs, inv], axis=1), dtype=np.float64)
+
+
 def make_accel(kind: int, **arrays) -> Accel:
-    """An Accel with the given fields and empty arrays for the rest."""
+    """An Accel with the given fields and empty arrays for the rest
+    (``grid_cell`` is always derived, never given)."""
     empty = dict(
         grid_box=np.zeros((0, 6)),
         grid_res=np.zeros((0, 3), np.int64),
@@ -147,4 +159,5 @@ def make_accel(kind: int, **arrays) -> Accel:
     for name, a in empty.items():
         want = np.float64 if name in ("grid_box", "node_box") else np.int64
         fields[name] = np.ascontiguousarray(a, dtype=want)
+    fields["grid_cell"] = grid_cells(fields["grid_box"], fields["grid_res"]) if len(fields["grid_res"]) else np.zeros((0, 6))
     return Accel(**fields)

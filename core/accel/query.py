@@ -44,10 +44,25 @@ MIN_CHUNK = 64  #: rays; smaller chunks cost more in scratch set-up than they ba
 def _scaled(dx, dy, dz, lo, hi):
     """The ray rescaled (module doc): ``(dx, dy, dz) 2^-e, lo 2^e, hi 2^e, e``
     with e such that the largest |component| lies in [1, 2)."""
-    e = math.frexp(max(abs(dx), abs(dy), abs(dz)))[1] - 1
-    dx = math.ldexp(dx, -e)
-    dy = math.ldexp(dy, -e)
-    dz = math.ldexp(dz, -e)
+    m = max(abs(dx), abs(dy), abs(dz))
+    if m >= 1.0 and m < 2.0:
+        e = 0
+    elif m >= 0.5 and m < 1.0:
+        # Unit directions: the same exact power-of-two scaling as ldexp, by
+        # multiplication (the libm calls cost ~20 ns per ray).
+        e = -1
+        dx *= 2.0
+        dy *= 2.0
+        dz *= 2.0
+        lo *= 0.5
+        hi *= 0.5
+    else:
+        e = math.frexp(m)[1] - 1
+        dx = math.ldexp(dx, -e)
+        dy = math.ldexp(dy, -e)
+        dz = math.ldexp(dz, -e)
+        lo = math.ldexp(lo, e)
+        hi = math.ldexp(hi, e)
     # Subnormal after rescaling: a slope of < 2^-1022 that no geometry within
     # float64's range can resolve, but whose reciprocals overflow and whose
     # products lose their bits in the kernels.  Taken as (signed) zero.
@@ -57,7 +72,7 @@ def _scaled(dx, dy, dz, lo, hi):
         dy = math.copysign(0.0, dy)
     if abs(dz) < TINY:
         dz = math.copysign(0.0, dz)
-    return dx, dy, dz, math.ldexp(lo, e), math.ldexp(hi, e), e
+    return dx, dy, dz, lo, hi, e
 
 
 @njit(**PJIT)
@@ -69,7 +84,7 @@ def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t,
             dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
             t, p = closest_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
             if p >= 0:
-                t = math.ldexp(t, -e)
+                t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
                 if math.isinf(t):
                     p = -1  # beyond float64's range: past every finite tmax
             out_t[i] = t

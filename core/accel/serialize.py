@@ -142,7 +142,7 @@ def _check(accel: Accel, n_prims: int) -> None:
     if accel.kind.shape != (1,) or int(accel.kind[0]) not in (KIND_BRUTE, KIND_GRID, KIND_BVH):
         raise CorruptStructure(f"structure kind code {accel.kind.tolist()} is unknown")
     shapes = {
-        "grid_box": 6, "grid_res": 3, "node_box": 6, "node_info": 3,
+        "grid_box": 6, "grid_res": 3, "grid_cell": 6, "node_box": 6, "node_info": 3,
     }
     for name, width in shapes.items():
         a = getattr(accel, name)
