@@ -15,6 +15,10 @@ from service.schemas import RenderCreate
 from service.settings import Settings
 
 
+#: RenderCreate fields that are RenderOptions fields of the same name
+SAMPLING_FIELDS = ("sampling", "samples", "threshold", "spacing")
+
+
 @dataclass(frozen=True)
 class RenderPlan:
     camera: dict  #: core Camera fields (eye, at, up, angle, hither, width, height)
@@ -55,8 +59,14 @@ def plan_render(settings: Settings, scene_id: str, file_camera: dict | None, bod
         )
 
     raw = dict(body.options)
-    if body.sampling is not None:
-        raw["sampling"] = body.sampling
+    for name in SAMPLING_FIELDS:
+        value = getattr(body, name)
+        if value is None:
+            continue
+        if name in raw and raw[name] != value:
+            raise AdagridError(f"render option {name} is given twice ({value!r} and options.{name}={raw[name]!r}): "
+                               "give it once")
+        raw[name] = value
     try:
         options = RenderOptions.from_dict(raw)
     except AdagridError:

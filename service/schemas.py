@@ -69,12 +69,39 @@ class AccelCreate(BaseModel):
     params: dict[str, float | int | bool] = Field(default_factory=dict, description="build parameters of that kind, e.g. f, m, max_objects")
 
 
+#: every sampling mode of core.render.options.RenderOptions (SAMPLING_MODES; a test keeps them equal)
+SamplingMode = Literal["center", "corners", "adaptive"]
+
+
 class RenderCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A render of an uploaded scene.  The sampling fields are core's
+    RenderOptions fields of the same names (each may instead be given in
+    ``options``, not both); left out, they take RenderOptions' defaults."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"camera": {"width": 512, "height": 512}, "tile_size": 64},
+        {"sampling": "corners", "samples": 16},
+        {"sampling": "adaptive", "threshold": 0.02, "spacing": 8, "accel": {"kind": "adaptive"}},
+    ]})
 
     camera: CameraCreate = Field(default_factory=CameraCreate)
-    sampling: str | None = Field(None, description="'center' (default) or 'corners' (the SPD procedure)")
-    options: dict = Field(default_factory=dict, description="further render options (core RenderOptions fields)")
+    sampling: SamplingMode | None = Field(None, description=(
+        "'center' (default): one eye ray through each pixel centre; 'corners': the SPD procedure, rays "
+        "through the (W+1) x (H+1) pixel corners, each pixel the mean of its four; 'adaptive': adaptive "
+        "area sampling on the corners lattice (see threshold and spacing)"))
+    samples: int | None = Field(None, ge=1, description=(
+        "rays per pixel with 'center' or 'corners' (default 1; at most 1024 and the service's "
+        "max_samples): each pixel the mean of that many stratified points inside it; 'adaptive' takes 1 only"))
+    threshold: float | None = Field(None, ge=0, allow_inf_nan=False, description=(
+        "'adaptive' only (default 0.02): a square of the coarse lattice is subdivided where its corner "
+        "colours differ by this much or more (max abs per channel, linear RGB) or hit different primitives; "
+        "0 traces every corner, i.e. the 'corners' image exactly"))
+    spacing: int | None = Field(None, ge=1, le=256, description=(
+        "'adaptive' only (default 8): spacing in pixels of the coarse lattice traced first (powers of 2 "
+        "subdivide evenly)"))
+    options: dict = Field(default_factory=dict, description=(
+        "further render options, core RenderOptions fields: max_depth (1 to 32, default 5), ambient "
+        "(>= 0, default 0.1); the sampling fields above may be given here instead"))
     accel: AccelCreate = Field(default_factory=AccelCreate)
     tile_size: int = Field(64, ge=8, le=1024, description="tile edge in pixels; one tile is one unit of work")
 

@@ -61,7 +61,7 @@ import numpy as np
 from core.accel.layout import geometry_of
 from core.errors import AdagridError
 from core.render.camera import camera_frame
-from core.render.stats import NCOUNTS, stats_dict
+from core.render.stats import NCOUNTS, SAMPLING_COUNTS, stats_dict
 
 MIN_CHUNK = 64  #: fewest lattice points per parallel chunk (each chunk allocates a Scratch)
 #: below this many points a batch runs on one thread.  An adaptive tile traces
@@ -69,8 +69,6 @@ MIN_CHUNK = 64  #: fewest lattice points per parallel chunk (each chunk allocate
 #: 2-core box a parallel launch measured 8-16 ms against ~30 us of work per
 #: Whitted point (on an idle machine it is microseconds).
 SERIAL_POINTS = 256
-#: counters of the ``sampling`` stats block that add up over tiles
-SAMPLING_COUNTS = ("lattice_points", "traced_points", "id_queries")
 
 
 def sample_offsets(n: int):
@@ -320,15 +318,3 @@ def render_tile_sampled(scene, structure, camera, x0: int, y0: int, x1: int, y1:
     if options.sampling == "adaptive":
         return render_tile_adaptive(scene, structure, camera, x0, y0, x1, y1, options)
     return render_tile_samples(scene, structure, camera, x0, y0, x1, y1, options)
-
-
-def merge_sampling(a: dict | None, b: dict | None) -> dict | None:
-    """The ``sampling`` stats blocks of two tiles together (counts summed)."""
-    if a is None:
-        return None if b is None else dict(b)
-    if b is None:
-        return dict(a)
-    out = dict(a)
-    for k in SAMPLING_COUNTS:
-        out[k] = int(a.get(k, 0)) + int(b.get(k, 0))
-    return out

@@ -12,6 +12,12 @@ returns::
                "traversal_steps", "empty_steps", "grid_entries"},
      "per_ray": {"N_IT", "N_TS", "N_BIT"}}
 
+A sampled render (``samples`` > 1 or ``sampling="adaptive"``,
+core.render.sampling) adds a ``sampling`` block: ``mode`` ("samples" or
+"adaptive"), ``samples`` (per pixel, "samples" mode only) and the counts
+``SAMPLING_COUNTS`` (lattice points the tile owns, points traced, primitive-id
+queries), which ``merge_stats`` sums like the others.
+
 ``per_ray`` holds Havran's averages over all rays of the render (eye, shadow,
 reflected, refracted): intersection tests, traversal steps and grids entered
 per ray.  Every count is independent of the tiling; the ``rays`` counts are
@@ -34,6 +40,8 @@ RAY_NAMES = (
 R_EYE, R_EYE_HITS, R_SHADOW, R_SHADOW_BLOCKED, R_REFL, R_REFL_HITS, R_REFR, R_REFR_HITS = range(8)
 NRAYS = len(RAY_NAMES)
 NCOUNTS = NRAYS + NSTATS
+#: counters of the ``sampling`` stats block that add up over tiles
+SAMPLING_COUNTS = ("lattice_points", "traced_points", "id_queries")
 
 _TESTS = (
     ("triangle", STAT_TESTS_TRI), ("sphere", STAT_TESTS_SPHERE), ("cone", STAT_TESTS_CONE),
@@ -58,14 +66,35 @@ def empty_stats() -> dict:
 
 def merge_stats(a: dict, b: dict) -> dict:
     """The stats of two disjoint renders (tiles) together: counts summed,
-    per-ray averages recomputed.  Neither argument is modified."""
+    per-ray averages recomputed, ``sampling`` blocks merged by
+    ``merge_sampling`` (kept when only one side has one, as when merging into
+    ``empty_stats()``).  Neither argument is modified."""
     out = {}
     for group in ("rays", "tests"):
         ga, gb = a[group], b[group]
         if set(ga) != set(gb):
             raise ValueError(f"merge_stats: the {group!r} groups have different keys")
         out[group] = {k: int(ga[k]) + int(gb[k]) for k in ga}
-    return _with_averages(out)
+    out = _with_averages(out)
+    sampling = merge_sampling(a.get("sampling"), b.get("sampling"))
+    if sampling is not None:
+        out["sampling"] = sampling
+    return out
+
+
+def merge_sampling(a: dict | None, b: dict | None) -> dict | None:
+    """The ``sampling`` blocks of two tiles together: ``SAMPLING_COUNTS``
+    summed, ``mode`` and ``samples`` kept (they must agree: tiles of one render
+    share their options).  None stands for a tile without sampling."""
+    if a is None or b is None:
+        return None if a is None and b is None else dict(a if b is None else b)
+    for k in ("mode", "samples"):
+        if a.get(k) != b.get(k):
+            raise ValueError(f"merge_stats: sampling blocks of different {k} ({a.get(k)!r}, {b.get(k)!r})")
+    out = dict(a)
+    for k in SAMPLING_COUNTS:
+        out[k] = int(a.get(k, 0)) + int(b.get(k, 0))
+    return out
 
 
 def _with_averages(stats: dict) -> dict:

@@ -163,7 +163,6 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
     rects = tile_rects(cf.width, cf.height, int(tile))
     image = np.zeros((cf.height, cf.width, 3), np.float32)
     stats = empty_stats()
-    sampling = None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -175,17 +174,11 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
                 rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
                 image[y0:y1, x0:x1] = rgb
                 stats = merge_stats(stats, s)
-                if "sampling" in s:
-                    from core.render.sampling import merge_sampling
-
-                    sampling = merge_sampling(sampling, s["sampling"])
                 if bar is not None:
                     bar.update(1)
     finally:
         if bar is not None:
             bar.close()
-    if sampling is not None:
-        stats["sampling"] = sampling
     if reference is not None:
         from core.bench.error import image_error
 

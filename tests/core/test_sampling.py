@@ -17,10 +17,10 @@ from core.render._kernels import render_points
 from core.render.camera import camera_frame, eye_rays
 from core.render.options import RenderOptions
 from core.render.sampling import sample_offsets
-from core.render.tiles import _render_arrays, render_image, render_tile
+from core.render.tiles import _render_arrays, render_image, render_tile, tile_rects
 from core.scene.model import Camera, Scene
 from core.accel.layout import geometry_of
-from core.render.stats import NCOUNTS
+from core.render.stats import NCOUNTS, SAMPLING_COUNTS, empty_stats, merge_stats
 from tests.core.test_render import mixed_scene
 
 W, H = 45, 38  # not multiples of the spacings: clipped squares at the right and bottom
@@ -131,6 +131,26 @@ def test_images_and_counts_are_bit_identical_whatever_the_tile(scene, structure,
     # and twice the same: deterministic
     again, _ = render_image(scene, structure, options=options, tile=64)
     np.testing.assert_array_equal(again, whole)
+
+
+@pytest.mark.parametrize("options", [RenderOptions(sampling="corners", samples=3), adaptive(0.05, 8)])
+def test_merge_stats_sums_the_sampling_blocks_of_tiles(scene, structure, options):
+    """What a stitch does (the service merges tile stats with merge_stats):
+    the ``sampling`` block survives and its counts add up to the image's."""
+    _, whole = render_image(scene, structure, options=options, tile=64)
+    tiles = [render_tile(scene, structure, scene.camera, *r, options)[1] for r in tile_rects(W, H, 16)]
+    merged = tiles[0]
+    for t in tiles[1:]:
+        merged = merge_stats(merged, t)
+    assert merged == whole and merged["sampling"]["mode"] == whole["sampling"]["mode"]
+    for k in SAMPLING_COUNTS:
+        assert merged["sampling"][k] == sum(t["sampling"][k] for t in tiles)
+    assert merged["sampling"]["traced_points"] > 0 and merged["sampling"]["lattice_points"] > 0
+    assert merge_stats(empty_stats(), tiles[0]) == tiles[0]
+    assert "sampling" not in merge_stats(empty_stats(), empty_stats())
+    other = dict(tiles[1], sampling=dict(tiles[1]["sampling"], mode="other"))
+    with pytest.raises(ValueError, match="mode"):
+        merge_stats(tiles[0], other)
 
 
 def test_a_pixel_traced_alone_is_the_pixel_of_the_image(scene, structure):

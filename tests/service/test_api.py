@@ -105,6 +105,55 @@ def test_render_is_bit_identical_to_the_cli_and_second_view_hits_the_cache(clien
     assert client.get(f"/v1/renders/{second['render_id']}/image.png").content == want
 
 
+def test_schema_offers_every_sampling_mode_of_render_options(client):
+    from typing import get_args
+
+    from core.render.options import SAMPLING_MODES
+    from service.plan import SAMPLING_FIELDS
+    from service.schemas import RenderCreate, SamplingMode
+
+    assert set(get_args(SamplingMode)) == set(SAMPLING_MODES)
+    assert set(SAMPLING_FIELDS) <= set(RenderCreate.model_fields) & set(RenderOptions.__dataclass_fields__)
+    props = client.get("/openapi.json").json()["components"]["schemas"]["RenderCreate"]["properties"]
+    assert set(props["sampling"]["anyOf"][0]["enum"]) == set(SAMPLING_MODES)
+    for name in ("samples", "threshold", "spacing"):
+        assert props[name]["description"], name
+
+
+@pytest.mark.parametrize("body, options", [
+    ({"sampling": "adaptive", "threshold": 0.05, "spacing": 4},
+     RenderOptions(sampling="adaptive", threshold=0.05, spacing=4)),
+    ({"options": {"sampling": "adaptive", "threshold": 0.0, "spacing": 8}},
+     RenderOptions(sampling="adaptive", threshold=0.0, spacing=8)),
+    ({"sampling": "adaptive"}, RenderOptions(sampling="adaptive")),
+    ({"sampling": "corners", "samples": 4}, RenderOptions(sampling="corners", samples=4)),
+])
+def test_sampled_renders_through_the_api_equal_the_cli_bit_for_bit(client, tmp_path, body, options):
+    """Image bytes and every statistic, the summed ``sampling`` block included,
+    equal `adagrid render` of the same options (64-pixel tiles; the API's 16)."""
+    import json
+
+    from core.cli import main
+
+    sid = upload(client).json()["scene_id"]
+    rid = client.post(f"/v1/scenes/{sid}/renders", json={**body, "accel": {"kind": KIND}, "tile_size": 16}).json()
+    done = wait_done(client, rid["render_id"])
+    assert done["status"] == "done", done
+    src, png, stats = tmp_path / "scene.nff", tmp_path / "cli.png", tmp_path / "cli.json"
+    src.write_bytes(SCENE)
+    flags = ["--sampling", options.sampling]
+    if options.samples != 1:
+        flags += ["--samples", str(options.samples)]
+    if options.sampling == "adaptive":
+        flags += ["--threshold", repr(options.threshold), "--spacing", str(options.spacing)]
+    assert main(["render", str(src), "--accel", KIND, "-o", str(png), "--stats", str(stats), *flags]) == 0
+    cli = json.loads(stats.read_text())
+    assert client.get(f"/v1/renders/{rid['render_id']}/image.png").content == png.read_bytes()
+    for block in ("rays", "tests", "per_ray", "sampling"):
+        assert done["stats"][block] == cli[block], block
+    assert done["stats"]["sampling"]["mode"] == ("adaptive" if options.sampling == "adaptive" else "samples")
+
+
 def test_concurrent_renders_of_a_new_scene_build_once(client):
     sid = upload(client, OTHER_SCENE).json()["scene_id"]
     ids = []
@@ -144,6 +193,12 @@ def test_cancel_and_partial_image(client):
     ({"accel": {"kind": "octree"}}, "octree"),
     ({"accel": {"kind": KIND, "params": {"bogus": 1}}}, "bogus"),
     ({"sampling": "jittered"}, "sampling"),
+    ({"sampling": "adaptive", "samples": 4}, "adaptive"),
+    ({"sampling": "center", "threshold": 0.1}, "threshold"),
+    ({"spacing": 4}, "spacing"),
+    ({"spacing": 0}, "spacing"),
+    ({"threshold": -1}, "threshold"),
+    ({"sampling": "center", "options": {"sampling": "corners"}}, "twice"),
     ({"options": {"max_depth": 0}}, "max_depth"),
     ({"camera": {"from": [0, 0, 0.5]}}, "zero length"),  # eye at the look-at point
 ])

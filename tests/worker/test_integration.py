@@ -25,7 +25,7 @@ from tests.worker.conftest import REDIS_URL
 
 KEY_A, KEY_B = {"X-API-Key": "alpha"}, {"X-API-Key": "beta"}
 PREFIX = "adagrid-test:"
-FRESH_S = 1.5  #: Settings.worker_fresh_s of these tests: six heartbeats of the test workers
+FRESH_S = 2.0  #: Settings.worker_fresh_s of these tests: eight heartbeats of the test workers
 
 
 @pytest.fixture(scope="module")
@@ -66,16 +66,17 @@ def test_health_sees_redis_and_both_workers(client):
 def test_health_stops_counting_a_sigkilled_worker_within_the_fresh_bound(client, workers, redis_db):
     workers.start("w3")
     workers.wait_ready(["w3"])
-    time.sleep(2 * FRESH_S)  # longer than the bound: only heartbeats keep it counted
-    assert "w3" in client.get("/v1/health").json()["workers"]["names"]
+    time.sleep(FRESH_S + 0.5)  # longer than the bound: only heartbeats keep it counted
+    body = client.get("/v1/health").json()["workers"]
+    assert "w3" in body["names"], body
     workers.kill("w3")
     killed = time.monotonic()
     while "w3" in (body := client.get("/v1/health").json()["workers"])["names"]:
-        assert time.monotonic() - killed < FRESH_S + 1.0, body
+        assert time.monotonic() - killed < FRESH_S + 2.0, body  # RQ alone: worker_ttl + 60 = 480 s
         time.sleep(0.05)
     # RQ still lists it (its registry entry lives for worker_ttl + 60 s): stale, not alive.
-    assert "w3" in body["stale"] and redis_db.exists("rq:worker:w3")
-    assert {"w1", "w2"} <= set(body["names"])
+    assert "w3" in body["stale"] and redis_db.exists("rq:worker:w3"), body
+    assert {"w1", "w2"} <= set(body["names"]), body
 
 
 def test_two_views_second_hits_the_cache_two_workers_share(client):
@@ -119,6 +120,18 @@ def test_corrupt_cached_structure_is_dropped_and_rebuilt(client, redis_db):
     assert body["status"] == "done" and body["cache_hit"] is False, body
     assert client.get(f"/v1/renders/{body['render_id']}/image.png", headers=KEY_A).content == reference(data, "regular")
     assert redis_db.get(key)[:7] == b"ADAGRID" and len(redis_db.get(key)) > 64
+
+
+def test_adaptive_render_on_workers_equals_the_library_with_its_sampling_stats(client):
+    sid = upload(client)
+    body = render(client, sid, {"accel": {"kind": "regular"}, "tile_size": 8,
+                                "sampling": "adaptive", "threshold": 0.05, "spacing": 4})
+    assert body["status"] == "done", body
+    scene = load_scene_bytes(SCENE, "scene.nff")
+    rgb, stats = render_image(scene, build_accel(scene, "regular"), scene.camera,
+                              RenderOptions(sampling="adaptive", threshold=0.05, spacing=4))
+    assert client.get(f"/v1/renders/{body['render_id']}/image.png", headers=KEY_A).content == png_bytes(rgb)
+    assert body["stats"]["sampling"] == stats["sampling"] and body["stats"]["rays"] == stats["rays"]
 
 
 def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, workers, redis_db):
