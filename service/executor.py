@@ -49,14 +49,19 @@ class EmbeddedExecutor:
         self._scenes: OrderedDict[str, object] = OrderedDict()
         self._scene_lock = threading.Lock()
         self._cancelled: set[str] = set()
+        self._closing = threading.Event()
 
     # -- the executor interface (shared with service.queue.RQExecutor) ---------
     def start(self) -> None:
         pass
 
     def close(self) -> None:
+        # Tiles still queued run and return at once (``_closing``) rather than
+        # being cancelled: a cancelled future never wakes the render thread
+        # waiting in as_completed, which would then block interpreter exit.
+        self._closing.set()
         self._renders.shutdown(wait=False, cancel_futures=True)
-        self._tiles.shutdown(wait=False, cancel_futures=True)
+        self._tiles.shutdown(wait=False)
 
     def submit(self, rid: str, scene_id: str, plan: RenderPlan, state: dict) -> None:
         self.store.create_render(rid, state)
@@ -133,7 +138,7 @@ class EmbeddedExecutor:
         ]
         for f in as_completed(futures):
             f.result()
-        if rid in self._cancelled or not store.transition(rid, "stitching", ("tracing",)):
+        if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, "stitching", ("tracing",)):
             return
 
         # Stitch: the tiles in index order, statistics summed in the same order.
@@ -155,7 +160,7 @@ class EmbeddedExecutor:
     def _tile(self, rid, index, rect, scene, structure, camera, options) -> None:
         from core.render.tiles import render_tile
 
-        if rid in self._cancelled:
+        if rid in self._cancelled or self._closing.is_set():
             return
         for attempt in range(1, self.settings.max_attempts + 1):
             try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -187,6 +188,23 @@ def test_cancel_and_partial_image(client):
     assert partial.status_code == 200
     assert Image.open(io.BytesIO(partial.content)).size == (400, 300)
     assert_error(client.delete(f"/v1/renders/{rid}"), 409, "conflict")
+
+
+def test_closing_the_app_mid_render_lets_its_render_thread_end():
+    """Shutting down with tiles still queued: the render thread must not wait
+    forever on tiles that will never run (it would block interpreter exit)."""
+    with make_client() as c:
+        sid = upload(c).json()["scene_id"]
+        c.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": KIND}, "tile_size": 8,
+                                                  "camera": {"width": 400, "height": 300}})
+        executor = c.app.state.executor
+        deadline = time.monotonic() + 30
+        while not executor.store.render_state(None, next(iter(executor.store._renders)))["tiles_done"]:
+            assert time.monotonic() < deadline  # tiles have been queued and are running
+            time.sleep(0.005)
+    for thread in list(executor._renders._threads):
+        thread.join(timeout=30)
+        assert not thread.is_alive()
 
 
 @pytest.mark.parametrize("body, needle", [
