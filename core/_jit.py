@@ -15,11 +15,16 @@ PJIT = dict(JIT, parallel=True)
 #: loop (measured on the sphere test).  Never use it on a function that
 #: allocates or returns an array.
 KERNEL = dict(JIT, _nrt=False)
-#: Small hot kernels called in the innermost loops (primitive tests, DDA set-up):
-#: inlined at numba-IR level into every caller.  Left to LLVM, a call that
-#: passes arrays costs ~10 words per array argument and LLVM often declines to
-#: inline across numba's per-function modules.
-INLINE = dict(KERNEL, inline="always")
+#: Kernels called per ray or per test (primitive tests, DDA set-up, the
+#: traversals, the ray tree): LLVM ``alwaysinline`` into every caller.  A call
+#: that passes the Geometry / Accel / Scratch tuples pushes ~10 words per array
+#: argument, ~15% of a traced ray, and LLVM's own threshold declines to inline
+#: functions of the traversal's size.  ``forceinline`` inlines at LLVM level,
+#: so compile time stays as it was (numba's ``inline="always"`` re-lowers the
+#: callee's IR at every call site: ~10x the compile time here).  The callers
+#: that loop over rays are KERNEL functions too: with reference counting on, a
+#: loop body pays atomic increfs for the arrays it touches.
+INLINE = dict(KERNEL, forceinline=True)
 
 
 def _drop_stale_caches() -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from core._jit import JIT
+from core._jit import INLINE, JIT, KERNEL
 from core.accel._prims import hit_prim_pre, woop_setup
 from core.accel.layout import (
     STAT_QUERIES,
@@ -260,7 +260,7 @@ def build_kernel(bounds, leaf_size, bins, traversal_cost, depth_limit):
 # ---------------------------------------------------------------------------
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _box_interval(node_box, node, ox, oy, oz, ix, iy, iz, neg_x, neg_y, neg_z):
     """Slab interval (tnear, tfar) of the ray against a node box, widened by
     T_WIDEN; tnear > tfar is a miss.
@@ -309,7 +309,7 @@ def _box_interval(node_box, node, ox, oy, oz, ix, iy, iz, neg_x, neg_y, neg_z):
     return tn, tf
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _count_test(counters, p, nt, nts):
     if p < nt:
         counters[STAT_TESTS_TRI] += 1
@@ -319,7 +319,7 @@ def _count_test(counters, p, nt, nts):
         counters[STAT_TESTS_CONE] += 1
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Nearest hit in (tmin, tmax) through the BVH: (t float64, prim int64),
     (inf, -1) on a miss.  prim is the global primitive index; among hits at the
@@ -389,7 +389,7 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     return best_t, best_p
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def bvh_any(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """True when any primitive is hit in (tmin, tmax) (shadow rays); stops at
     the first hit found."""

@@ -197,7 +197,7 @@ def brute_any(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     return False
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow):
     """Traverse the grid hierarchy ``acc``: (t, prim) of the nearest hit in
     (tmin, tmax), (inf, -1) on a miss.  With ``shadow`` true it returns at the

@@ -30,7 +30,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from core._jit import KERNEL, PJIT
+from core._jit import INLINE, KERNEL, PJIT
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS, Accel, geometry_of
 from core.errors import AdagridError
@@ -40,7 +40,7 @@ TINY = 2.0**-1022  #: smallest normal float64: rescaled direction components bel
 MIN_CHUNK = 64  #: rays; smaller chunks cost more in scratch set-up than they balance
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def _scaled(dx, dy, dz, lo, hi):
     """The ray rescaled (module doc): ``(dx, dy, dz) 2^-e, lo 2^e, hi 2^e, e``
     with e such that the largest |component| lies in [1, 2)."""
@@ -75,21 +75,37 @@ def _scaled(dx, dy, dz, lo, hi):
     return dx, dy, dz, lo, hi, e
 
 
+@njit(**KERNEL)
+def _closest_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p):
+    """Nearest hits of rays i0..i1-1 with Scratch ``s`` (one chunk of
+    ``_closest_kernel``).  A plain function without reference counting, so
+    the traversal inlines into its loop and nothing is counted per ray."""
+    for i in range(i0, i1):
+        dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
+        t, p = closest_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
+        if p >= 0:
+            t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
+            if math.isinf(t):
+                p = -1  # beyond float64's range: past every finite tmax
+        out_t[i] = t
+        out_p[i] = p
+
+
 @njit(**PJIT)
 def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, chunk_counters):
     n = o.shape[0]
     for c in prange(chunk_counters.shape[0]):
         s = new_scratch(n_prims, n_grids)
-        for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
-            t, p = closest_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
-            if p >= 0:
-                t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
-                if math.isinf(t):
-                    p = -1  # beyond float64's range: past every finite tmax
-            out_t[i] = t
-            out_p[i] = p
+        _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
         chunk_counters[c, :] = s.counters
+
+
+@njit(**KERNEL)
+def _any_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out):
+    """Any hits of rays i0..i1-1 (as ``_closest_rays``)."""
+    for i in range(i0, i1):
+        dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
+        out[i] = any_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
 
 
 @njit(**PJIT)
@@ -97,9 +113,7 @@ def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, chunk
     n = o.shape[0]
     for c in prange(chunk_counters.shape[0]):
         s = new_scratch(n_prims, n_grids)
-        for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            dx, dy, dz, lo, hi, _ = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
-            out[i] = any_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
+        _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
         chunk_counters[c, :] = s.counters
 
 

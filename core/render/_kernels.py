@@ -59,7 +59,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from core._jit import JIT, PJIT
+from core._jit import INLINE, JIT, KERNEL, PJIT
 from core.accel._prims import surface
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS
@@ -93,7 +93,7 @@ F_EYE, F_FWD, F_RIGHT, F_UP, F_STEP, F_HITHER = 0, 3, 6, 9, 12, 13
 M_R, M_G, M_B, M_KD, M_KS, M_SHINE, M_T, M_IOR = range(8)
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def offset_coord(p, n, terms=0.0):
     """p moved by OFFSET_ULPS ULPs in the direction (and proportion) of the
     unit-normal component n.
@@ -111,7 +111,7 @@ def offset_coord(p, n, terms=0.0):
     return p + n * math.ldexp(OFFSET_ULPS, e - 53)
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def eye_ray(frame, i, j):
     """Unit direction and near-clip tmin of the eye ray through lattice point
     (i, j) of the camera ``frame`` (core.render.camera): every kernel that
@@ -129,7 +129,7 @@ def eye_ray(frame, i, j):
     return dx, dy, dz, frame[F_HITHER] / (dx * frame[F_FWD] + dy * frame[F_FWD + 1] + dz * frame[F_FWD + 2])
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _push(stack, sp, ox, oy, oz, dx, dy, dz, wr, wg, wb, depth, kind, tmin):
     stack[sp, S_OX] = ox
     stack[sp, S_OY] = oy
@@ -146,7 +146,7 @@ def _push(stack, sp, ox, oy, oz, dx, dy, dz, wr, wg, wb, depth, kind, tmin):
     return sp + 1
 
 
-@njit(inline="always", **JIT)
+@njit(**INLINE)
 def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambient,
                 stack, ox, oy, oz, dx, dy, dz, tmin, tree, out):
     """Trace one eye ray's whole tree; add its colour to out float64 (3,) and
@@ -306,21 +306,14 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
                        qx, qy, qz, wr * tr, wg * tr, wb * tr, depth + 1.0, qkind, 0.0)
 
 
-@njit(**JIT)
-def _trace_chunk(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
-                 max_depth, ambient, k0, k1, rgb, counts_row):
-    """Points [k0, k1): colours into rgb, counts into counts_row int64
-    (NCOUNTS,).  One call per chunk: its Scratch, stack and counters are
-    allocated here once, and the per-point work runs without a call boundary
-    (passing the geometry tuples to a function per ray costs ~1 us).  A point
-    that is not ``owned`` (a corner shared with another tile) adds no ray
-    counts and has the structure counters put back as they were."""
-    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
-    scratch = new_scratch(n_prims, acc.grid_box.shape[0])
-    stack = np.empty((2 * max_depth + 2, S_LEN))
-    tree = np.zeros(NRAYS, np.int64)
-    snap = np.empty(NSTATS, np.int64)
-    out = np.zeros(3)
+@njit(**KERNEL)
+def _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                  max_depth, ambient, k0, k1, rgb, counts_row):
+    """The per-point loop of ``_trace_chunk``, with its working memory given:
+    compiled without reference counting, so the whole ray tree and the
+    traversal inline into one loop with no call boundary and no refcount
+    traffic per ray (passing the geometry tuples to a function per ray costs
+    ~1 us)."""
     ex = frame[F_EYE]
     ey = frame[F_EYE + 1]
     ez = frame[F_EYE + 2]
@@ -346,6 +339,24 @@ def _trace_chunk(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
         else:
             for s in range(NSTATS):
                 scratch.counters[s] = snap[s]
+
+
+@njit(**JIT)
+def _trace_chunk(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                 max_depth, ambient, k0, k1, rgb, counts_row):
+    """Points [k0, k1): colours into rgb, counts into counts_row int64
+    (NCOUNTS,).  One call per chunk: its Scratch, stack and counters are
+    allocated here once.  A point that is not ``owned`` (a corner shared with
+    another tile) adds no ray counts and has the structure counters put back
+    as they were."""
+    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
+    scratch = new_scratch(n_prims, acc.grid_box.shape[0])
+    stack = np.empty((2 * max_depth + 2, S_LEN))
+    tree = np.zeros(NRAYS, np.int64)
+    snap = np.empty(NSTATS, np.int64)
+    out = np.zeros(3)
+    _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                  max_depth, ambient, k0, k1, rgb, counts_row)
     for s in range(NSTATS):
         counts_row[NRAYS + s] += scratch.counters[s]
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from core._jit import JIT, PJIT
+from core._jit import JIT, KERNEL, PJIT
 from core.accel._traverse import closest_hit, new_scratch
 from core.accel.layout import NSTATS
 from core.render._kernels import F_EYE, eye_ray
@@ -25,11 +25,10 @@ from core.render.stats import NRAYS, R_EYE, R_EYE_HITS
 
 
 
-@njit(**JIT)
-def _prims_chunk(geom, acc, frame, li, lj, owned, k0, k1, prim_out, counts_row):
-    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
-    scratch = new_scratch(n_prims, acc.grid_box.shape[0])
-    snap = np.empty(NSTATS, np.int64)
+@njit(**KERNEL)
+def _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, k0, k1, prim_out, counts_row):
+    """The per-point loop of ``_prims_chunk``, without reference counting so
+    the traversal inlines into it (as core.render._kernels._trace_points)."""
     ex = frame[F_EYE]
     ey = frame[F_EYE + 1]
     ez = frame[F_EYE + 2]
@@ -48,6 +47,14 @@ def _prims_chunk(geom, acc, frame, li, lj, owned, k0, k1, prim_out, counts_row):
             # Another tile counts this point's work.
             for s in range(NSTATS):
                 scratch.counters[s] = snap[s]
+
+
+@njit(**JIT)
+def _prims_chunk(geom, acc, frame, li, lj, owned, k0, k1, prim_out, counts_row):
+    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
+    scratch = new_scratch(n_prims, acc.grid_box.shape[0])
+    snap = np.empty(NSTATS, np.int64)
+    _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, k0, k1, prim_out, counts_row)
     for s in range(NSTATS):
         counts_row[NRAYS + s] += scratch.counters[s]
 
