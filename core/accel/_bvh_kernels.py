@@ -343,7 +343,7 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     neg_x = ix < 0.0
     neg_y = iy < 0.0
     neg_z = iz < 0.0
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
+    w = woop_setup(ox, oy, oz, dx, dy, dz)
 
     best_t = tmax
     best_p = -1
@@ -364,7 +364,7 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
                     _count_test(counters, p, nt, nts)
                     # One ulp past best_t so that a tie reaches the index rule.
                     limit = np.nextafter(best_t, np.inf) if best_p >= 0 else tmax
-                    t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, limit)
+                    t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, limit)
                     if t < np.inf and (best_p < 0 or t < best_t or (t == best_t and p < best_p)):
                         best_t = t
                         best_p = p
@@ -408,7 +408,7 @@ def bvh_any(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     neg_x = ix < 0.0
     neg_y = iy < 0.0
     neg_z = iz < 0.0
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
+    w = woop_setup(ox, oy, oz, dx, dy, dz)
 
     sp = 0
     node = 0
@@ -421,7 +421,7 @@ def bvh_any(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
                 for j in range(first, first + node_info[node, 1]):
                     p = node_prims[j]
                     _count_test(counters, p, nt, nts)
-                    t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, tmax)
+                    t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, tmax)
                     if t < np.inf:
                         return True
             else:

@@ -38,12 +38,15 @@ INF = np.inf
 
 
 @njit(**INLINE)
-def woop_setup(dx, dy, dz):
-    """Per-ray constants of the watertight test: ``(kx, ky, kz, sx, sy, sz)``.
+def woop_setup(ox, oy, oz, dx, dy, dz):
+    """Per-ray constants of the watertight test, one tuple
+    ``(kx, ky, kz, sx, sy, sz, okx, oky, okz)``.
 
     kz is the axis where |d| is largest; kx, ky the other two, swapped when
     d[kz] < 0 so the winding is kept (which only matters for the sign of the
-    edge functions, since triangles are two-sided)."""
+    edge functions, since triangles are two-sided).  ok* are the origin's
+    coordinates on those axes, so a test never indexes the origin by a
+    run-time axis."""
     ax, ay, az = abs(dx), abs(dy), abs(dz)
     if ax >= ay and ax >= az:
         kz = 0
@@ -55,31 +58,35 @@ def woop_setup(dx, dy, dz):
     ky = kx + 1 if kx < 2 else 0
     if kz == 0:
         dkx, dky, dkz = dy, dz, dx
+        okx, oky, okz = oy, oz, ox
     elif kz == 1:
         dkx, dky, dkz = dz, dx, dy
+        okx, oky, okz = oz, ox, oy
     else:
         dkx, dky, dkz = dx, dy, dz
+        okx, oky, okz = ox, oy, oz
     if dkz < 0.0:
         kx, ky = ky, kx
         dkx, dky = dky, dkx
-    return kx, ky, kz, dkx / dkz, dky / dkz, 1.0 / dkz
+        okx, oky = oky, okx
+    return kx, ky, kz, dkx / dkz, dky / dkz, 1.0 / dkz, okx, oky, okz
 
 
 @njit(**INLINE)
-def hit_triangle_pre(tri, i, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax):
+def hit_triangle_pre(tri, i, w, tmin, tmax):
     """Watertight test of triangle ``tri[i]`` (float64 (nt, 3, 3)) with the
-    per-ray constants of ``woop_setup``; t in (tmin, tmax) or inf."""
-    o = (ox, oy, oz)
+    per-ray constants ``w`` of ``woop_setup``; t in (tmin, tmax) or inf."""
+    kx, ky, kz, sx, sy, sz, okx, oky, okz = w
     # Vertices relative to the origin, then sheared so the ray is the +z axis.
-    ax = tri[i, 0, kx] - o[kx]
-    ay = tri[i, 0, ky] - o[ky]
-    az = tri[i, 0, kz] - o[kz]
-    bx = tri[i, 1, kx] - o[kx]
-    by = tri[i, 1, ky] - o[ky]
-    bz = tri[i, 1, kz] - o[kz]
-    cx = tri[i, 2, kx] - o[kx]
-    cy = tri[i, 2, ky] - o[ky]
-    cz = tri[i, 2, kz] - o[kz]
+    ax = tri[i, 0, kx] - okx
+    ay = tri[i, 0, ky] - oky
+    az = tri[i, 0, kz] - okz
+    bx = tri[i, 1, kx] - okx
+    by = tri[i, 1, ky] - oky
+    bz = tri[i, 1, kz] - okz
+    cx = tri[i, 2, kx] - okx
+    cy = tri[i, 2, ky] - oky
+    cz = tri[i, 2, kz] - okz
     ax = ax - sx * az
     ay = ay - sy * az
     bx = bx - sx * bz
@@ -90,16 +97,16 @@ def hit_triangle_pre(tri, i, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax):
     # triangles (the products are the same), which is what makes it watertight.
     u = cx * by - cy * bx
     v = ax * cy - ay * cx
-    w = bx * ay - by * ax
-    if (u < 0.0 or v < 0.0 or w < 0.0) and (u > 0.0 or v > 0.0 or w > 0.0):
+    w_ = bx * ay - by * ax
+    if (u < 0.0 or v < 0.0 or w_ < 0.0) and (u > 0.0 or v > 0.0 or w_ > 0.0):
         return INF
-    det = u + v + w
+    det = u + v + w_
     if det == 0.0:
         return INF
     az = sz * az
     bz = sz * bz
     cz = sz * cz
-    t = (u * az + v * bz + w * cz) / det
+    t = (u * az + v * bz + w_ * cz) / det
     if t > tmin and t < tmax:
         return t
     return INF
@@ -108,8 +115,7 @@ def hit_triangle_pre(tri, i, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax):
 @njit(**KERNEL)
 def hit_triangle(tri, i, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Watertight two-sided test of triangle ``tri[i]``; t in (tmin, tmax) or inf."""
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
-    return hit_triangle_pre(tri, i, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax)
+    return hit_triangle_pre(tri, i, woop_setup(ox, oy, oz, dx, dy, dz), tmin, tmax)
 
 
 # --- spheres -----------------------------------------------------------------
@@ -246,13 +252,13 @@ def hit_cone(cone, inside, i, ox, oy, oz, dx, dy, dz, tmin, tmax):
 # --- dispatch ------------------------------------------------------------------
 
 
-@njit(**KERNEL)
-def hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, tmax):
+@njit(**INLINE)
+def hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, tmax):
     """``hit_prim`` with the triangle constants of ``woop_setup`` already made
     (the traversal kernels compute them once per ray)."""
     nt = geom.tri.shape[0]
     if p < nt:
-        return hit_triangle_pre(geom.tri, p, ox, oy, oz, kx, ky, kz, sx, sy, sz, tmin, tmax)
+        return hit_triangle_pre(geom.tri, p, w, tmin, tmax)
     p -= nt
     ns = geom.sph.shape[0]
     if p < ns:
@@ -265,8 +271,7 @@ def hit_prim(geom, p, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """t of the hit of global primitive ``p`` in (tmin, tmax), else inf.
 
     Global order: triangles, then spheres, then cones (core.scene.model)."""
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
-    return hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, tmax)
+    return hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, woop_setup(ox, oy, oz, dx, dy, dz), tmin, tmax)
 
 
 @njit(**KERNEL)

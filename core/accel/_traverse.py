@@ -161,13 +161,13 @@ def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
 @njit(**KERNEL)
 def brute_closest(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Nearest hit over every primitive: (t, prim), (inf, -1) on a miss."""
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
+    w = woop_setup(ox, oy, oz, dx, dy, dz)
     n = _n_prims(geom)
     t_best = tmax
     p_best = -1
     for p in range(n):
         # Strict <: in ascending order, the smallest index wins a tie.
-        t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, t_best)
+        t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, t_best)
         if t < t_best:
             t_best = t
             p_best = p
@@ -184,14 +184,14 @@ def brute_closest(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
 @njit(**KERNEL)
 def brute_any(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Any hit in (tmin, tmax) over every primitive, stopping at the first."""
-    kx, ky, kz, sx, sy, sz = woop_setup(dx, dy, dz)
+    w = woop_setup(ox, oy, oz, dx, dy, dz)
     nt = geom.tri.shape[0]
     ns = geom.sph.shape[0]
     c = scratch.counters
     c[STAT_QUERIES] += 1
     for p in range(_n_prims(geom)):
         c[STAT_TESTS_TRI + _kind_of(nt, ns, p)] += 1
-        t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, kx, ky, kz, sx, sy, sz, tmin, tmax)
+        t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, tmax)
         if t < tmax:
             return True
     return False
@@ -218,7 +218,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     scratch.ray_id[0] += 1
     stamp = scratch.ray_id[0]
     cnt[STAT_QUERIES] += 1
-    kx, ky, kz, wsx, wsy, wsz = woop_setup(dx, dy, dz)
+    w = woop_setup(ox, oy, oz, dx, dy, dz)
     idx = inv_dir(dx)
     idy = inv_dir(dy)
     idz = inv_dir(dz)
@@ -283,7 +283,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                 mailbox[it] = stamp
                 if it < nt:
                     n_tri += 1
-                    t = hit_triangle_pre(tri, it, ox, oy, oz, kx, ky, kz, wsx, wsy, wsz, tmin, hi)
+                    t = hit_triangle_pre(tri, it, w, tmin, hi)
                 elif it < nts:
                     n_sph += 1
                     t = hit_sphere(sph, sph_inside, it - nt, ox, oy, oz, dx, dy, dz, tmin, hi)

@@ -77,6 +77,8 @@ OFFSET_ABS = 2.0 ** -33  #: absolute offset near the origin (>= the ULP offset a
 #: offset_coord: the hit point's terms |o| + |t d| count at 2^-16, so the
 #: offset stays >= 16 ULPs of the larger term (its rounding is ~1 ULP).
 SUM_SCALE = 2.0 ** -16
+ULP_PHI = 2.0 ** -53 + 2.0 ** -105  #: offset_coord's successor factor
+ULP_TRICK_MAX = 2.0 ** 1000  #: above, scale + scale * ULP_PHI could overflow: use frexp
 
 KIND_EYE = 0
 KIND_REFL = 1
@@ -106,6 +108,12 @@ def offset_coord(p, n, terms=0.0):
     scale = max(abs(p), terms * SUM_SCALE)
     if scale < OFFSET_ORIGIN:
         return p + OFFSET_ABS * n
+    if scale < ULP_TRICK_MAX:
+        # ulp(scale) exactly, without libm calls: scale + scale * phi rounds to
+        # the successor of scale (Rump, Zimmermann, Boldo & Melquiond 2009,
+        # round to nearest, phi = 2^-53 + 2^-105), and the difference of two
+        # neighbouring floats is exact.
+        return p + n * (OFFSET_ULPS * ((scale + scale * ULP_PHI) - scale))
     e = math.frexp(scale)[1]
     # ulp(x) = 2^(e - 53) for |x| in [2^(e-1), 2^e)
     return p + n * math.ldexp(OFFSET_ULPS, e - 53)

@@ -446,3 +446,25 @@ def test_bench_rows_report_throughput_and_compile_apart():
     brute_primary = rows[0]
     assert brute_primary["rays"] <= 4096 and brute_primary["note"]
     assert machine()["cpu"]
+
+
+def test_offset_coord_moves_by_2_20_ulps_of_the_larger_term():
+    """offset_coord's libm-free ulp equals the frexp/ldexp definition, at
+    powers of two and their neighbours too, and for hit points carrying a
+    large |o| + |t d|."""
+    from core.render._kernels import OFFSET_ABS, OFFSET_ORIGIN, SUM_SCALE, offset_coord
+
+    def want(p, n, terms):
+        scale = max(abs(p), terms * SUM_SCALE)
+        if scale < OFFSET_ORIGIN:
+            return p + OFFSET_ABS * n
+        return p + n * math.ldexp(2.0**20, math.frexp(scale)[1] - 53)
+
+    rng = np.random.default_rng(7)
+    pows = 2.0 ** np.arange(-6, 1020, dtype=np.float64)
+    ps = np.concatenate([pows, np.nextafter(pows, 0.0), np.nextafter(pows, np.inf),
+                         rng.uniform(-1e3, 1e3, 2000), 10.0 ** rng.uniform(-3, 300, 2000), [1.7e308, -1.7e308]])
+    for i, p in enumerate(ps):
+        n = (-1.0) ** i * rng.uniform(0.0, 1.0)
+        terms = 0.0 if i % 3 else abs(p) * 2.0 ** rng.integers(0, 40)
+        assert offset_coord(p, n, terms) == want(p, n, terms), (p, n, terms)
