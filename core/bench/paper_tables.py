@@ -1,6 +1,6 @@
 """Analogues of the tables of Klimaszewski & Sederberg (1997), measured here.
 
-``python -m core.bench.paper_tables [--only 1,2,3,scaling] [--size 128] [--repeats 3] [--json FILE]``
+``python -m core.bench.paper_tables [--only 1,2,3,generated,scaling] [--size 128] [--repeats 3] [--json FILE]``
 
 - Table 3: regular n^(1/3) grid against adaptive grids on the SPD files
   (balls.nff is the paper's Flake) and the generated stress scenes:
@@ -17,6 +17,10 @@
   (n^(1/3) on every axis) grids, and adaptive grids, on the flat patch
   (parallel to the image plane) and the teapot.
 - Table 2: adaptive grids under max_objects x max_levels.
+- Generated: every scene generator (core.scene.generators) at its default
+  size, adaptive grids (paper defaults) against the regular n^(1/3) grid and
+  the per-axis regular grid (Eq. 5 at density 1): render and eye-ray gains,
+  so "faster than the regular grid on every generated scene" is measured.
 - Scaling: adaptive build time and kept memory of the sphereflake and the
   teapot from about 1k to 1M primitives, with the fitted exponent of
   time ~ n^k (O(n log n) gives k a little above 1).
@@ -171,6 +175,22 @@ def table2(size: int, repeats: int) -> list[dict]:
     return out
 
 
+def generated(size: int, repeats: int) -> list[dict]:
+    from core.scene.generators import GENERATORS
+
+    out = []
+    for name in GENERATORS:
+        scene = generate(name)
+        reg = row(scene, "regular", {"resolution": "cubic"}, size, repeats)
+        axis = row(scene, "regular", {"resolution": "axis"}, size, repeats)
+        ada = row(scene, "adaptive", {}, size, repeats)
+        out.append({"scene": name, "prims": scene.n_prims, "regular": reg, "regular_axis": axis, "adaptive": ada,
+                    "rt_gain": reg["rt_s"] / ada["rt_s"], "eye_gain": reg["eye_s"] / ada["eye_s"],
+                    "rt_gain_axis": axis["rt_s"] / ada["rt_s"], "eye_gain_axis": axis["eye_s"] / ada["eye_s"]})
+        print(f"  [generated] {name}: rt gain {out[-1]['rt_gain']:.1f}x", file=sys.stderr, flush=True)
+    return out
+
+
 def scaling(repeats: int) -> dict:
     out = {}
     for gen, sizes in (("sphereflake", (2, 3, 4, 5, 6)), ("teapot", (4, 12, 36, 70, 125))):
@@ -222,6 +242,15 @@ def report(results: dict, size: int) -> str:
             lines.append(f"{r['scene']:32} " + " ".join(f"{str(r[c]):>20}" for c in cols)
                          + f" {r['pre_s']:>7.3f} {r['rt_s']:>7.3f} {_fmt(r['N_IT'], '.2f'):>7} {_fmt(r['N_TS'], '.2f'):>7}"
                          f" {_fmt(r['nonuniformity'], '.2f'):>6} {r['voxels']:>8} {r['kept_bytes'] / 1e6:>6.1f}")
+    if "generated" in results:
+        lines += ["", f"Generated scenes (default sizes): adaptive grids vs regular grids (render {size}x{size})",
+                  f"{'scene':14} {'prims':>7} | {'reg rt':>8} {'axis rt':>8} {'ada rt':>8} | {'rt gain':>8} {'vs axis':>8} | "
+                  f"{'eye gain':>8} {'vs axis':>8} | {'N_IT reg':>9} {'axis':>7} {'ada':>6}"]
+        for r in results["generated"]:
+            g, x, a = r["regular"], r["regular_axis"], r["adaptive"]
+            lines.append(f"{r['scene']:14} {r['prims']:>7} | {g['rt_s']:>8.3f} {x['rt_s']:>8.3f} {a['rt_s']:>8.3f} | "
+                         f"{r['rt_gain']:>7.1f}x {r['rt_gain_axis']:>7.1f}x | {r['eye_gain']:>7.1f}x {r['eye_gain_axis']:>7.1f}x | "
+                         f"{_fmt(g['N_IT'], '.1f'):>9} {_fmt(x['N_IT'], '.1f'):>7} {_fmt(a['N_IT'], '.2f'):>6}")
     if "scaling" in results:
         lines += ["", "Scaling: adaptive build time and kept memory"]
         for gen, d in results["scaling"].items():
@@ -234,7 +263,7 @@ def report(results: dict, size: int) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m core.bench.paper_tables", description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", default="3,1,2,scaling", help="comma list of tables: 1, 2, 3, scaling")
+    p.add_argument("--only", default="3,1,2,generated,scaling", help="comma list of tables: 1, 2, 3, generated, scaling")
     p.add_argument("--size", type=int, default=128, help="render width = height in pixels (default 128)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the raw results as JSON")
@@ -250,10 +279,12 @@ def main(argv=None) -> int:
             results["table1"] = table1(args.size, args.repeats)
         elif w == "2":
             results["table2"] = table2(args.size, args.repeats)
+        elif w == "generated":
+            results["generated"] = generated(args.size, args.repeats)
         elif w == "scaling":
             results["scaling"] = scaling(args.repeats)
         else:
-            p.error(f"--only: unknown table {w!r}; choose from 1, 2, 3, scaling")
+            p.error(f"--only: unknown table {w!r}; choose from 1, 2, 3, generated, scaling")
     print(report(results, args.size))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=float) + "\n")

@@ -46,3 +46,17 @@ def test_table3_report_shows_the_gains_of_the_given_numbers():
     line = paper_tables.report(results, 64).splitlines()[-1]
     for text in ("10.0x", "6.2x", "15.0x", "5.0x", "12.5x", "7.3x", "500.0", "5.00", "50.00"):
         assert text in line
+
+
+def test_generated_table_covers_every_generator_and_reports_its_gains(monkeypatch):
+    import core.scene.generators as gens
+
+    # A one-generator registry at a small size, run through the function itself.
+    monkeypatch.setattr(gens, "GENERATORS", {"patch": lambda size=None: gens.patch(4)})
+    rows = paper_tables.generated(16, 1)
+    assert [r["scene"] for r in rows] == ["patch"]
+    r = rows[0]
+    assert r["rt_gain"] == r["regular"]["rt_s"] / r["adaptive"]["rt_s"] > 0
+    assert r["eye_gain_axis"] == r["regular_axis"]["eye_s"] / r["adaptive"]["eye_s"] > 0
+    text = paper_tables.report({"generated": rows}, 16)
+    assert "patch" in text and f"{r['rt_gain']:.1f}x" in text and f"{r['rt_gain_axis']:.1f}x" in text
