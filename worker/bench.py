@@ -13,6 +13,11 @@ subprocess, on a database it flushes (default 14: use a spare one).
    worker the tiles run back to back, so the wall time from the first tile's
    start to the last tile's end minus the summed trace time is everything the
    queue adds: dequeue, job bookkeeping, spec/status reads, result write.
+   Result writes run on a thread while the next batch traces, so what they
+   cost shows in the trace time rather than between tiles; the "vs bare"
+   column therefore also compares that wall time with the same tiles traced
+   by this process alone (render_tile in a loop, no queue; the worker idle),
+   right after each measured render.
 2. Linearity: a tiny scene rendered into 64 .. 4096 tiles; Redis commands
    (INFO commandstats) per tile must stay flat.
 """
@@ -31,15 +36,42 @@ def _commands(redis) -> int:
     return sum(int(v["calls"]) for v in redis.info("commandstats").values())
 
 
-def _wait(client, rid: str, timeout: float = 1800) -> dict:
+def _wait(client, redis, rid: str, timeout: float = 1800) -> dict:
+    """The final status body of ``rid``.  Polls the status field in Redis, not
+    the HTTP route, so that this process takes next to no CPU from the worker
+    while it traces (a 2-core machine has none to spare)."""
     deadline = time.monotonic() + timeout
-    while True:
-        body = client.get(f"/v1/renders/{rid}").json()
-        if body["status"] in ("done", "failed", "cancelled"):
-            return body
+    while redis.hget(f"adagrid:render:{rid}", "status") not in (b"done", b"failed", b"cancelled"):
         if time.monotonic() > deadline:
             raise SystemExit(f"render {rid} did not finish in {timeout} s")
         time.sleep(0.05)
+    return client.get(f"/v1/renders/{rid}").json()
+
+
+def _bare_tracer(path: Path, args):
+    """A function that traces every tile of the benchmark's view here, with
+    no queue, and returns the summed seconds (the kernels warm, the structure
+    built once; the same view, options and accel as the service's render)."""
+    from core.accel.structure import DEFAULT_KIND, build_accel
+    from core.render.tiles import render_tile, tile_rects, warm_up
+    from core.scene.io import load_scene
+
+    scene = load_scene(str(path))
+    kind = args.accel or DEFAULT_KIND
+    structure = build_accel(scene, kind)
+    warm_up(kind)
+    camera = scene.camera.with_size(args.size, args.size)
+    rects = tile_rects(args.size, args.size, args.tile)
+
+    def trace() -> float:
+        total = 0.0
+        for rect in rects:
+            t0 = time.perf_counter()
+            render_tile(scene, structure, camera, *rect)
+            total += time.perf_counter() - t0
+        return total
+
+    return trace
 
 
 def main(argv=None) -> int:
@@ -73,7 +105,8 @@ def main(argv=None) -> int:
         with TestClient(create_app(settings)) as client:
             print(f"per-tile overhead, {args.size}x{args.size} in {args.tile}x{args.tile} tiles, 1 worker, "
                   f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
-            print(f"{'scene':10} {'tiles':>6} {'trace ms/tile':>14} {'overhead ms/tile':>17} {'overhead':>9}")
+            print(f"{'scene':10} {'tiles':>6} {'trace ms/tile':>14} {'overhead ms/tile':>17} {'overhead':>9} "
+                  f"{'bare ms/tile':>13} {'vs bare':>8}")
             for name in ("balls", "teapot", "tetra"):
                 path = Path(args.scenes) / f"{name}.nff"
                 if not path.exists():
@@ -81,17 +114,23 @@ def main(argv=None) -> int:
                     continue
                 sid = client.post(f"/v1/scenes?filename={path.name}", content=path.read_bytes()).json()["scene_id"]
                 body = {"accel": accel, "tile_size": args.tile, "camera": {"width": args.size, "height": args.size}}
+                bare_trace = _bare_tracer(path, args)
                 runs = []
                 for rep in range(1 + args.repeat):  # the first builds the structure and warms the worker
                     rid = client.post(f"/v1/scenes/{sid}/renders", json=body).json()["render_id"]
-                    done = _wait(client, rid)
+                    done = _wait(client, redis, rid)
                     first, last = (float(v) for v in redis.hmget(f"adagrid:render:{rid}", "first_start", "last_progress"))
                     n, trace = done["tiles_total"], done["timings"]["trace_s"]
+                    bare = bare_trace()
                     if rep:
-                        runs.append((((last - first) - trace) / trace, trace, (last - first) - trace))
-                frac, trace, over = sorted(runs)[len(runs) // 2]  # the median run
-                print(f"{name:10} {n:6d} {1e3 * trace / n:14.2f} {1e3 * over / n:17.2f} {100 * frac:8.2f}%"
-                      f"   (min {100 * min(r[0] for r in runs):.2f}%, max {100 * max(r[0] for r in runs):.2f}%)")
+                        span = last - first
+                        runs.append(((span - trace) / trace, trace, span - trace, bare, (span - bare) / bare))
+                frac, trace, over, _, _ = sorted(runs)[len(runs) // 2]  # the median run
+                bare = sorted(r[3] for r in runs)[len(runs) // 2]
+                vs_bare = sorted(r[4] for r in runs)[len(runs) // 2]
+                print(f"{name:10} {n:6d} {1e3 * trace / n:14.2f} {1e3 * over / n:17.2f} {100 * frac:8.2f}% "
+                      f"{1e3 * bare / n:13.2f} {100 * vs_bare:7.2f}%"
+                      f"   (overhead min {100 * min(r[0] for r in runs):.2f}%, max {100 * max(r[0] for r in runs):.2f}%)")
 
             print("\nRedis commands per tile (tiny scene, 4x4-pixel tiles)")
             from tests.service.conftest import SCENE
@@ -102,7 +141,7 @@ def main(argv=None) -> int:
                 body = {"accel": {"kind": "regular"}, "tile_size": 8, "camera": {"width": side * 2, "height": side * 2}}
                 before = _commands(redis)
                 rid = client.post(f"/v1/scenes/{sid}/renders", json=body).json()["render_id"]
-                done = _wait(client, rid)
+                done = _wait(client, redis, rid)
                 calls = _commands(redis) - before
                 n = done["tiles_total"]
                 print(f"{n:6d} tiles: {calls:8d} commands, {calls / n:6.1f} per tile, "

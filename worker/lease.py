@@ -28,14 +28,8 @@ class LeaseKeeper:
         """Renew ``keys`` (a key or a list; the caller has set them with a TTL)
         until the block ends or ``release`` drops one early."""
         keys = [keys] if isinstance(keys, str) else list(keys)
-        ttl_ms = max(1, int(ttl_s * 1000))
-        with self._lock:
-            for key in keys:
-                self._held[key] = (redis, ttl_ms)
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="adagrid-lease", daemon=True)
-                self._thread.start()
-        self._wake.set()
+        for key in keys:
+            self.hold_forever(redis, key, ttl_s)
         try:
             yield
         finally:
@@ -44,9 +38,14 @@ class LeaseKeeper:
                     self._held.pop(key, None)
 
     def hold_forever(self, redis, key: str, ttl_s: float) -> None:
-        """Renew ``key`` until ``release`` (for a lease taken inside a ``hold`` block)."""
+        """Renew ``key`` (set with a TTL by the caller) until ``release`` or
+        ``release_prefix`` drops it; starts the renewing thread if need be."""
         with self._lock:
             self._held[key] = (redis, max(1, int(ttl_s * 1000)))
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="adagrid-lease", daemon=True)
+                self._thread.start()
+        self._wake.set()
 
     def release_prefix(self, prefix: str) -> None:
         """Stop renewing every key starting with ``prefix``."""

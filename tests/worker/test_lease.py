@@ -1,14 +1,36 @@
-"""The worker heartbeat against real Redis (database 13): it refreshes an
-RQ worker's ``last_heartbeat`` and never creates or revives the hash."""
+"""Leases and the worker heartbeat against real Redis (database 13): a held
+lease is renewed by the keeper's thread until released; the heartbeat
+refreshes an RQ worker's ``last_heartbeat`` and never creates or revives the hash."""
 
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 
 from rq.utils import utcparse
 
 from tests.worker.conftest import _redis_or_skip
-from worker.lease import Heartbeat
+from worker.lease import Heartbeat, LeaseKeeper
+
+
+def test_a_lease_taken_without_a_hold_block_is_renewed_until_released():
+    """The tracing slot takes its tiles' leases with hold_forever only: that
+    alone must start the renewals, or a tile traced longer than lease_s would
+    be re-run while its worker lives."""
+    redis = _redis_or_skip()
+    redis.flushdb()
+    keeper = LeaseKeeper()
+    redis.set("t:lease:a", "w", px=600)
+    redis.set("t:lease:b", "w", px=600)
+    keeper.hold_forever(redis, "t:lease:a", 0.6)
+    keeper.hold_forever(redis, "t:lease:b", 0.6)
+    time.sleep(1.5)  # 2.5 lease lengths: only renewals keep the keys
+    assert redis.exists("t:lease:a", "t:lease:b") == 2
+    keeper.release("t:lease:a")
+    keeper.release_prefix("t:lease:")
+    time.sleep(0.9)
+    assert redis.exists("t:lease:a", "t:lease:b") == 0 and keeper.held() == []
+    redis.flushdb()
 
 
 def test_heartbeat_refreshes_a_registered_worker_only():
