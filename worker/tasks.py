@@ -131,6 +131,9 @@ class WorkerState:
         self.specs = ByteLRU(64)  # spec key -> spec dict
         self.scenes = ByteLRU(4)  # scene id -> Scene
         self.structures = ByteLRU(structure_bytes, lambda s: s.nbytes)
+        # Mean trace seconds per tile of the last slot, per structure and tile size,
+        # so the next render of the scene starts with full batches.
+        self.tile_s = ByteLRU(256)
         self.leases = LeaseKeeper()
         # Batch results are written (and the next batch claimed) by this thread
         # while the next batch traces (the kernels release the GIL).
@@ -280,9 +283,10 @@ def trace_tiles(spec_key: str) -> dict:
     next batch.  It runs on the result thread while the next batch traces
     (the kernels release the GIL), so a slot holds the batch it traces plus
     the one claimed ahead, each tile under its own lease.  Batches are sized
-    by ``batch_size`` to about ``spec["batch_s"]`` of trace time, so progress
-    and cancellation are seen every batch.  The worker whose batch completes
-    the set enqueues the stitch."""
+    by ``batch_size`` to about ``spec["batch_s"]`` of trace time (the first
+    ones from the tile time this worker measured on the same structure and
+    tile size, else 1 tile), so progress and cancellation are seen every
+    batch.  The worker whose batch completes the set enqueues the stitch."""
     from core.render.options import RenderOptions
     from core.render.tiles import render_tile as trace_tile
     from core.render.tiles import tile_rects
@@ -295,7 +299,10 @@ def trace_tiles(spec_key: str) -> dict:
     name = _worker_name()
     script = redis.register_script(BATCH_LUA)
     target_s = float(spec.get("batch_s", DEFAULT_BATCH_S))
-    _, status, _, current = _batch(script, spec, name, [], 1, False)
+    seen = f"{keys['structure']}:{spec['tile_size']}"
+    mean = STATE.tile_s.get(seen)
+    first = batch_size(mean or 0.0, 0 if mean is None else 1, target_s)
+    _, status, _, current = _batch(script, spec, name, [], first, False)
     if status is None or status in TERMINAL:
         return {"skipped": "render finished"}
     if not current:
@@ -313,7 +320,7 @@ def trace_tiles(spec_key: str) -> dict:
         camera, options = _camera(spec), RenderOptions.from_dict(spec["options"])
         rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
         # The first look-ahead claim also moves the render to "tracing".
-        ahead = STATE.writer.submit(_batch, script, spec, name, [], 1, True)
+        ahead = STATE.writer.submit(_batch, script, spec, name, [], first, True)
 
         while current or ahead is not None:
             results = []
@@ -351,6 +358,8 @@ def trace_tiles(spec_key: str) -> dict:
         raise
     finally:
         STATE.leases.release_prefix(keys["lease"])
+        if traced:
+            STATE.tile_s.put(seen, traced_s / len(traced))
     if stitch_now:
         _enqueue(redis, spec, "stitch", "worker.tasks.stitch", [spec_key])
     return {"tiles": traced}
