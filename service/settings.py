@@ -54,7 +54,8 @@ class Settings(BaseSettings):
 
     # -- dead-worker detection (Redis mode) -----------------------------------
     lease_s: float = Field(10.0, gt=0)
-    """A worker holds a lease on the tile it traces and renews it every lease_s/3;
+    """A worker holds a lease on each tile it has claimed (the batch it traces and
+    the one claimed ahead) and renews them every lease_s/3;
     a tile whose lease has expired is re-enqueued.  A tile whose worker was
     killed is re-run at most lease_s + watchdog_interval_s after the kill."""
     watchdog_interval_s: float = Field(2.0, gt=0)
