@@ -49,10 +49,16 @@ def fit_exponent(n, y) -> float | None:
 
 
 def scaling_sizes(quick: bool, huge: bool = False) -> dict:
-    """family -> sizes the run covers."""
+    """family -> sizes the run covers, each checked against its generator's
+    range up front (an AdagridError now, not after the rest of the bench)."""
+    from core.scene.generators import check_size
+
     out = {fam: (q if quick else full) for fam, (_, full, q) in FAMILIES.items()}
     if huge and not quick:
         out["teapot"] = tuple(out["teapot"]) + (HUGE_TEAPOT,)
+    for fam, sizes in out.items():
+        for size in sizes:
+            check_size(FAMILIES[fam][0], size)
     return out
 
 

@@ -8,11 +8,11 @@ name            what                                                  size
 ==============  ====================================================  ==========
 ``sphereflake`` SPD "balls": recursive sphereflake on a ground         level 0-7
                 polygon; level k has sum_{i<=k} 9^i spheres (4: 7,381)
-``teapot``      SPD "teapot": the 32 Bezier patches of the Utah        K 1-256
+``teapot``      SPD "teapot": the 32 Bezier patches of the Utah        K 1-512
                 teapot, K x K quads per patch, smooth normals, over a
                 12 x 12 checkerboard (K = 12: 9,120 + 144 polygons)
 ``tetra``       SPD "tetra": Sierpinski tetrahedron, 4^k triangles     level 1-10
-``stadium``     "teapot in a stadium": a teapot ~1e-3 of a huge        K 1-256
+``stadium``     "teapot in a stadium": a teapot ~1e-3 of a huge        K 1-512
                 sparse stadium of big triangles and floodlight spheres
 ``space``       many small clusters (sphereflakes, tetrahedra) far     clusters
                 apart in an empty volume, seeded and deterministic     1-20000
@@ -154,7 +154,22 @@ class _Parts:
         )
 
 
-def _check_size(name: str, size, lo: int, hi: int, default: int, meaning: str) -> int:
+#: Each generator's size argument: (lowest, highest, default, meaning).
+SIZES = {
+    "sphereflake": (0, 7, 4, "(recursion level)"),
+    "teapot": (1, 512, 12, "(quads per patch edge)"),
+    "tetra": (1, 10, 6, "(recursion level)"),
+    "stadium": (1, 512, 12, "(teapot quads per patch edge)"),
+    "space": (1, 20000, 100, "(number of clusters)"),
+    "patch": (1, 1024, 32, "(quads per patch edge)"),
+    "gears": (1, 64, 4, "(gears per side)"),
+}
+
+
+def check_size(name: str, size) -> int:
+    """The size generator ``name`` runs at (``size``, or its default for
+    None); AdagridError naming the valid range otherwise."""
+    lo, hi, default, meaning = SIZES[name]
     if size is None:
         return default
     if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)):
@@ -346,7 +361,7 @@ def sphereflake(size: int | None = None) -> Scene:
     its parent.  Spheres are listed depth first (sphere, then each child's
     subtree), as the SPD file lists them.  Level k: sum_{i=0..k} 9^i spheres.
     """
-    level = _check_size("sphereflake", size, 0, 7, 4, "(recursion level)")
+    level = check_size("sphereflake", size)
     objset = _flake_directions()
     count = sum(9**i for i in range(level + 1))
     spheres = np.empty((count, 4))
@@ -399,7 +414,7 @@ def teapot(size: int | None = None) -> Scene:
     64 size^2 - 8 size smooth patch triangles (SOURCE_PATCH; size 12: 9,120,
     as the SPD file); at size 1 the spout tip's corners are collinear and its
     2 patches vanish too."""
-    level = _check_size("teapot", size, 1, 256, 12, "(quads per patch edge)")
+    level = check_size("teapot", size)
     parts = _Parts()
     _teapot_parts(parts, level)
     return parts.build(
@@ -431,7 +446,7 @@ def tetra(size: int | None = None) -> Scene:
     """SPD "tetra": a Sierpinski tetrahedron of level ``size`` (default 6), the
     unit-cube-inscribed tetrahedron replaced size - 1 times by 4 half copies:
     4^size triangles (6: 4,096)."""
-    level = _check_size("tetra", size, 1, 10, 6, "(recursion level)")
+    level = check_size("tetra", size)
     parts = _Parts()
     red = parts.material(1.0, 0.2, 0.2, 1.0, 0.0, 100000.0, 0.0, 0.0)
     parts.triangles(_sierpinski(level), red, SOURCE_TRIANGLE)
@@ -458,7 +473,7 @@ def stadium(size: int | None = None) -> Scene:
     each) from radius 1500 to 3000 rising to z = 900, and 12 floodlight
     spheres of radius 60 on a ring of radius 3100 at z = 1500.  The camera
     frames the teapot, so renders show it with stands behind."""
-    level = _check_size("stadium", size, 1, 256, 12, "(teapot quads per patch edge)")
+    level = check_size("stadium", size)
     parts = _Parts()
     _teapot_parts(parts, level)
     field = parts.material(0.2, 0.6, 0.2, 0.8, 0.0, 1.0, 0.0, 1.0)
@@ -520,7 +535,7 @@ def space(size: int | None = None) -> Scene:
     spheres), odd ones Sierpinski tetrahedra of level SPACE_TETRA_LEVEL (5:
     1,024 triangles), each scaled 2 to 8, so a cluster is ~1% of the scene.  The camera looks at the first cluster from just outside
     it, towards the centre, with the rest of the volume behind."""
-    count = _check_size("space", size, 1, 20000, 100, "(number of clusters)")
+    count = check_size("space", size)
     rng = np.random.default_rng(SPACE_SEED)
     centres = rng.uniform(-0.5 * SPACE_EXTENT, 0.5 * SPACE_EXTENT, size=(count, 3))
     scales = rng.uniform(2.0, 8.0, size=count)
@@ -569,7 +584,7 @@ def patch(size: int | None = None) -> Scene:
     """A flat bicubic Bezier patch in the plane z = 0 (zero thickness along the
     view axis), tessellated into ``size`` x ``size`` quads (default 32): 2 size^2
     smooth triangles, all normals +z.  The camera looks straight down -z."""
-    level = _check_size("patch", size, 1, 1024, 32, "(quads per patch edge)")
+    level = check_size("patch", size)
     tri, nrm, _ = tessellate_bezier(_FLAT_PATCH[None], level)
     parts = _Parts()
     mat = parts.material(0.8, 0.7, 0.3, 0.8, 0.2, 20.0, 0.0, 1.0)
@@ -604,7 +619,7 @@ def gears(size: int | None = None) -> Scene:
     144-gon polygon sources triangulated by the NFF reader's ear clipper, and
     the 144 side walls are quads.  Neighbours are turned half a tooth so their
     teeth interleave.  Not the SPD file's exact layout."""
-    n = _check_size("gears", size, 1, 64, 4, "(gears per side)")
+    n = check_size("gears", size)
     parts = _Parts()
     floor = parts.material(0.6, 0.6, 0.6, 0.8, 0.0, 1.0, 0.0, 1.0)
     metal = [parts.material(0.9, 0.6, 0.2, 0.6, 0.4, 30.0, 0.0, 1.0),

@@ -214,6 +214,28 @@ def test_shadow_rays_reach_each_light():
 # -- scaling ----------------------------------------------------------------------------
 
 
+def test_every_scaling_size_is_one_its_generator_takes():
+    """The sizes are checked up front: the ~10M-triangle teapot of --huge once
+    lay past the generator's range and failed after the rest of the bench."""
+    from core.bench import scaling
+    from core.errors import AdagridError
+    from core.scene.generators import SIZES
+
+    for quick, huge in ((True, False), (False, False), (False, True)):
+        sizes = scaling.scaling_sizes(quick, huge)
+        for fam, values in sizes.items():
+            lo, hi = SIZES[scaling.FAMILIES[fam][0]][:2]
+            assert all(lo <= v <= hi for v in values)
+    assert 64 * scaling.HUGE_TEAPOT**2 >= 9_000_000
+    old = scaling.HUGE_TEAPOT
+    try:
+        scaling.HUGE_TEAPOT = SIZES["teapot"][1] + 1
+        with pytest.raises(AdagridError, match="out of range"):
+            scaling.scaling_sizes(False, True)
+    finally:
+        scaling.HUGE_TEAPOT = old
+
+
 def test_fit_exponent_recovers_a_power_law():
     n = np.array([1e3, 1e4, 1e5, 1e6])
     assert fit_exponent(n, 3.0 * n**1.5) == pytest.approx(1.5)
