@@ -12,10 +12,13 @@ mean, the one reference every method estimates).
 
 from __future__ import annotations
 
-#: error_curve keyword settings and the image side, per run kind.
+#: error_curve keyword settings and the image side, per run kind.  The full
+#: run renders at 512 x 512, the SPD scenes' own resolution, where the
+#: adaptive-sampling target is defined (at 256 the same lattice spacing spans
+#: twice the scene, so fewer squares are smooth).
 QUICK = {"size": 48, "samples": (1, 2, 4), "thresholds": (0.01, 0.05), "spacings": (2, 4),
          "reference_samples": 8, "repeats": 2, "exact_size": 24}
-FULL = {"size": 256, "samples": (1, 2, 4, 8), "thresholds": (0.005, 0.01, 0.02, 0.05, 0.1), "spacings": (2, 4, 8),
+FULL = {"size": 512, "samples": (1, 2, 4, 8), "thresholds": (0.005, 0.01, 0.02, 0.05, 0.1), "spacings": (2, 4, 8),
         "reference_samples": 16, "repeats": 3, "exact_size": 64}
 
 
