@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from core._jit import INLINE, JIT, KERNEL
+from core._jit import INLINE, JIT
 from core.accel._prims import hit_prim_pre, woop_setup
 from core.accel.layout import (
     STAT_QUERIES,

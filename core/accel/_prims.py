@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import INLINE, JIT, KERNEL
+from core._jit import INLINE, KERNEL
 
 INF = np.inf
 
