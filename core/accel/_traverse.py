@@ -103,7 +103,7 @@ def _kind_of(nt, ns, p):
 def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
     """Ray against box ``box[g]`` (lo xyz, hi xyz) within [tmin, tmax]:
     ``(hit, t_enter, t_exit)``; ``ix, iy, iz`` are the reciprocals of the
-    ray's direction components (``inv_dir``).  A zero (or -0.0) direction
+    ray's direction components.  A zero (or -0.0) direction
     component (reciprocal inf) constrains only through the origin's position
     on that axis."""
     t0 = -INF
@@ -135,16 +135,10 @@ def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
 
 
 @njit(**INLINE)
-def inv_dir(d):
-    """Reciprocal of a direction component: inf (of d's sign) for 0.0 and -0.0."""
-    return 1.0 / d
-
-
-@njit(**INLINE)
 def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
     """DDA set-up on one axis of a grid from ``lo`` with ``r`` voxels of edge
     ``cs`` (reciprocal ``inv_cs``, 0 for a zero edge), at the entry point
-    coordinate p = o + t0 d, with ``inv`` = 1 / d (``inv_dir``):
+    coordinate p = o + t0 d, with ``inv`` = 1 / d:
     (voxel index, tMax, tDelta)."""
     i = int(math.floor((p - lo) * inv_cs))
     if i < 0:
@@ -219,9 +213,10 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     stamp = scratch.ray_id[0]
     cnt[STAT_QUERIES] += 1
     w = woop_setup(ox, oy, oz, dx, dy, dz)
-    idx = inv_dir(dx)
-    idy = inv_dir(dy)
-    idz = inv_dir(dz)
+    # Reciprocal directions: inf (of the sign of d) for 0.0 and -0.0.
+    idx = 1.0 / dx
+    idy = 1.0 / dy
+    idz = 1.0 / dz
     stx = 1 if dx > 0.0 else (-1 if dx < 0.0 else 0)
     sty = 1 if dy > 0.0 else (-1 if dy < 0.0 else 0)
     stz = 1 if dz > 0.0 else (-1 if dz < 0.0 else 0)

@@ -35,7 +35,7 @@ from core.accel import _adaptive_grids as _ag
 from core.accel import _merge
 from core.accel._grid_build import EPS_COORD, MAX_CELLS, MAX_REFS_PER_ITEM, fit_refs, grid_resolution, pad_box, pad_epsilon
 from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
-from core.errors import AdagridError, LimitError
+from core.errors import AdagridError
 
 #: Default cap on the voxels of all grids together (the regular grid's cap on its one grid).
 DEFAULT_MAX_CELLS = MAX_CELLS
