@@ -27,11 +27,15 @@ taken early), or once the ray leaves the grid.
 
 Frame layout (row d of the scratch stacks):
 
-- ``istack[d]``: grid id, ix, iy, iz, item cursor, item end, steps left, 0
+- ``istack[d]``: grid id, voxel steps left on x, y, z, item cursor, item end,
+  steps left, cell (the voxel's index into ``cell_start``)
 - ``fstack[d]``: tMax x, y, z, tDelta x, y, z, grid exit t, voxel entry t
 
 Step directions are not stored: they are the signs of the ray's direction
-(0 for a component that is 0.0 or -0.0, which then never steps).
+(0 for a component that is 0.0 or -0.0, which then never steps).  The voxel is
+kept as its cell index, moved by +-1, +-rx or +-rx*ry per step, and as the
+number of voxels left before the grid's far side on each axis, so a step is an
+add, a decrement and a sign test.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ SPAN_PAD = 1e-10
 #: relative widening of a box's slab interval (~500 ulps of t): far above the
 #: rounding of (plane - o) / d, far below any distance that costs work.
 SLAB_WIDEN = 1e-13
+#: a little over one ulp relative (2**-52 = 2.2204e-16).
+ULP_UP = 2.3e-16
 
 
 @njit(**JIT)
@@ -135,21 +141,51 @@ def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
 
 
 @njit(**INLINE)
+def next_up(t):
+    """A float a little above t: t's successor or the one after it (so a hit
+    at exactly t passes a strict ``< next_up(t)``).  Arithmetic instead of
+    libm's nextafter, which does not inline; nextafter only where the
+    arithmetic does not move t (0 and subnormals)."""
+    u = t + abs(t) * ULP_UP
+    if u > t:
+        return u
+    return np.nextafter(t, INF)
+
+
+@njit(**INLINE)
 def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
     """DDA set-up on one axis of a grid from ``lo`` with ``r`` voxels of edge
     ``cs`` (reciprocal ``inv_cs``, 0 for a zero edge), at the entry point
-    coordinate p = o + t0 d, with ``inv`` = 1 / d:
-    (voxel index, tMax, tDelta)."""
+    coordinate p = o + t0 d, with ``inv`` = 1 / d: (voxel index, voxels left
+    before the index leaves the grid, tMax, tDelta).  An axis that never
+    steps (tMax inf) gets r + 1 voxels left."""
     i = int(math.floor((p - lo) * inv_cs))
     if i < 0:
         i = 0
     elif i > r - 1:
         i = r - 1
     if inv > 0.0 and inv < INF:
-        return i, t0 + (lo + (i + 1) * cs - p) * inv, cs * inv
+        return i, r - 1 - i, t0 + (lo + (i + 1) * cs - p) * inv, cs * inv
     if inv < 0.0 and inv > -INF:
-        return i, t0 + (lo + i * cs - p) * inv, -cs * inv
-    return i, INF, INF
+        return i, i, t0 + (lo + i * cs - p) * inv, -cs * inv
+    return i, r + 1, INF, INF
+
+
+@njit(**INLINE)
+def _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0):
+    """DDA set-up of grid g of ``acc`` for the ray entering it at t0: (cell,
+    voxels left on x, y, z, cell strides of a y and a z step, tMax x, y, z,
+    tDelta x, y, z, steps allowed)."""
+    box = acc.grid_box
+    cs = acc.grid_cell
+    rx = acc.grid_res[g, 0]
+    ry = acc.grid_res[g, 1]
+    rz = acc.grid_res[g, 2]
+    ix, nx, tmx, tdx = _axis_setup(box[g, 0], cs[g, 0], cs[g, 3], rx, idx, t0, ox + t0 * dx)
+    iy, ny, tmy, tdy = _axis_setup(box[g, 1], cs[g, 1], cs[g, 4], ry, idy, t0, oy + t0 * dy)
+    iz, nz, tmz, tdz = _axis_setup(box[g, 2], cs[g, 2], cs[g, 5], rz, idz, t0, oz + t0 * dz)
+    cell = acc.grid_cell0[g] + (iz * ry + iy) * rx + ix
+    return (cell, nx, ny, nz, sty * rx, stz * rx * ry, tmx, tmy, tmz, tdx, tdy, tdz, rx + ry + rz + 3)
 
 
 @njit(**KERNEL)
@@ -205,8 +241,6 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     cnt = scratch.counters
     grid_box = acc.grid_box
     grid_res = acc.grid_res
-    grid_cell = acc.grid_cell
-    grid_cell0 = acc.grid_cell0
     cell_start = acc.cell_start
     items = acc.items
     scratch.ray_id[0] += 1
@@ -241,16 +275,10 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     if not ok:
         return INF, -1
     g = 0
-    rx = grid_res[0, 0]
-    ry = grid_res[0, 1]
-    rz = grid_res[0, 2]
-    ix, tmx, tdx = _axis_setup(grid_box[0, 0], grid_cell[0, 0], grid_cell[0, 3], rx, idx, t0, ox + t0 * dx)
-    iy, tmy, tdy = _axis_setup(grid_box[0, 1], grid_cell[0, 1], grid_cell[0, 4], ry, idy, t0, oy + t0 * dy)
-    iz, tmz, tdz = _axis_setup(grid_box[0, 2], grid_cell[0, 2], grid_cell[0, 5], rz, idz, t0, oz + t0 * dz)
+    (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
+     steps_left) = _enter(acc, 0, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0)
     t_gexit = t1
     t_vin = t0
-    steps_left = rx + ry + rz + 3
-    cell0 = grid_cell0[0]
     n_entries += 1
     depth = 0
     cursor = -1
@@ -259,9 +287,8 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     while True:
         # --- Start a voxel: find its item list.
         if cursor < 0:
-            c = cell0 + (iz * ry + iy) * rx + ix
-            cursor = cell_start[c]
-            end = cell_start[c + 1]
+            cursor = cell_start[cell]
+            end = cell_start[cell + 1]
             n_steps += 1
             if cursor == end:
                 n_empty += 1
@@ -291,7 +318,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                     if shadow:
                         break
                     # Inclusive bound from now on, so a tie at t_best is seen (tie rule).
-                    hi = np.nextafter(t_best, INF)
+                    hi = next_up(t_best)
                 continue
             cg = -it - 1
             if mailbox[n_prims + cg] == stamp:
@@ -326,12 +353,13 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                 continue  # (the builders reject hierarchies deeper than STACK)
             # Push the parent's frame; it resumes at the voxel's next item.
             istack[depth, 0] = g
-            istack[depth, 1] = ix
-            istack[depth, 2] = iy
-            istack[depth, 3] = iz
+            istack[depth, 1] = nx
+            istack[depth, 2] = ny
+            istack[depth, 3] = nz
             istack[depth, 4] = cursor
             istack[depth, 5] = end
             istack[depth, 6] = steps_left
+            istack[depth, 7] = cell
             fstack[depth, 0] = tmx
             fstack[depth, 1] = tmy
             fstack[depth, 2] = tmz
@@ -342,16 +370,10 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             fstack[depth, 7] = t_vin
             depth += 1
             g = cg
-            rx = grid_res[g, 0]
-            ry = grid_res[g, 1]
-            rz = grid_res[g, 2]
-            ix, tmx, tdx = _axis_setup(grid_box[g, 0], grid_cell[g, 0], grid_cell[g, 3], rx, idx, c0, ox + c0 * dx)
-            iy, tmy, tdy = _axis_setup(grid_box[g, 1], grid_cell[g, 1], grid_cell[g, 4], ry, idy, c0, oy + c0 * dy)
-            iz, tmz, tdz = _axis_setup(grid_box[g, 2], grid_cell[g, 2], grid_cell[g, 5], rz, idz, c0, oz + c0 * dz)
+            (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
+             steps_left) = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, c0)
             t_gexit = c1
             t_vin = c0
-            steps_left = rx + ry + rz + 3
-            cell0 = grid_cell0[g]
             n_entries += 1
             cursor = -1
             descended = True
@@ -366,20 +388,23 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         done = t_best < t_vexit - margin
         if not done:
             if tmx <= tmy and tmx <= tmz:
-                ix += stx
+                cell += stx
+                nx -= 1
                 t_vin = tmx
                 tmx += tdx
-                done = ix < 0 or ix >= rx
+                done = nx < 0
             elif tmy <= tmz:
-                iy += sty
+                cell += cy
+                ny -= 1
                 t_vin = tmy
                 tmy += tdy
-                done = iy < 0 or iy >= ry
+                done = ny < 0
             else:
-                iz += stz
+                cell += cz
+                nz -= 1
                 t_vin = tmz
                 tmz += tdz
-                done = iz < 0 or iz >= rz
+                done = nz < 0
             steps_left -= 1
             margin = T_MARGIN * abs(t_vin)
             if steps_left <= 0 or t_vin > t_gexit + margin or t_vin > t_best + margin:
@@ -393,12 +418,13 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             break
         depth -= 1
         g = istack[depth, 0]
-        ix = istack[depth, 1]
-        iy = istack[depth, 2]
-        iz = istack[depth, 3]
+        nx = istack[depth, 1]
+        ny = istack[depth, 2]
+        nz = istack[depth, 3]
         cursor = istack[depth, 4]
         end = istack[depth, 5]
         steps_left = istack[depth, 6]
+        cell = istack[depth, 7]
         tmx = fstack[depth, 0]
         tmy = fstack[depth, 1]
         tmz = fstack[depth, 2]
@@ -408,9 +434,8 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         t_gexit = fstack[depth, 6]
         t_vin = fstack[depth, 7]
         rx = grid_res[g, 0]
-        ry = grid_res[g, 1]
-        rz = grid_res[g, 2]
-        cell0 = grid_cell0[g]
+        cy = sty * rx
+        cz = stz * rx * grid_res[g, 1]
 
     cnt[STAT_TESTS_TRI] += n_tri
     cnt[STAT_TESTS_SPHERE] += n_sph
