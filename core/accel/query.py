@@ -117,6 +117,26 @@ def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, chunk
         chunk_counters[c, :] = s.counters
 
 
+BAD_NONFINITE = 1
+BAD_ZERO = 2
+
+
+@njit(**KERNEL)
+def _first_bad_ray(o, d):
+    """(index, BAD_NONFINITE or BAD_ZERO) of the first ray with a NaN or inf
+    in its origin or direction, or with a zero direction; (-1, 0) if none.
+    One pass (numpy's isfinite/any passes cost ~7 % of an eye-ray query)."""
+    for i in range(o.shape[0]):
+        s = 0.0
+        for a in range(3):
+            s += o[i, a] * 0.0 + d[i, a] * 0.0
+        if s != 0.0:
+            return i, BAD_NONFINITE
+        if d[i, 0] == 0.0 and d[i, 1] == 0.0 and d[i, 2] == 0.0:
+            return i, BAD_ZERO
+    return -1, 0
+
+
 def _accel_of(scene, structure) -> Accel:
     if isinstance(structure, Accel):
         return structure
@@ -137,11 +157,11 @@ def _rays(origins, directions, tmin, tmax):
         raise AdagridError(
             f"intersect: origins {o.shape} and directions {d.shape} must both be (n, 3) arrays of the same n"
         )
-    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(d))):
-        raise AdagridError("intersect: origins and directions must be finite (no NaN or inf)")
-    zero = ~np.any(d != 0.0, axis=1)
-    if np.any(zero):
-        raise AdagridError(f"intersect: direction {int(np.argmax(zero))} is zero; every ray needs a non-zero direction")
+    i, why = _first_bad_ray(o, d)
+    if why == BAD_NONFINITE:
+        raise AdagridError(f"intersect: ray {i} is not finite; origins and directions must be finite (no NaN or inf)")
+    if why == BAD_ZERO:
+        raise AdagridError(f"intersect: direction {i} is zero; every ray needs a non-zero direction")
     n = len(o)
     bounds = []
     for name, v in (("tmin", tmin), ("tmax", tmax)):

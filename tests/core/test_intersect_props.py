@@ -162,6 +162,8 @@ def test_results_do_not_depend_on_the_batch(small):
         (np.zeros((2, 3)), np.array([[1.0, 0, 0], [0, 0, 0]]), {}, "direction 1 is zero"),
         (np.array([[np.nan, 0, 0]]), np.ones((1, 3)), {}, "finite"),
         (np.zeros((1, 3)), np.array([[np.inf, 0, 0]]), {}, "finite"),
+        (np.zeros((3, 3)), np.array([[1.0, 0, 0], [0, 1.0, 0], [0, -np.inf, 1.0]]), {}, "ray 2 is not finite"),
+        (np.array([[0.0, 0, 0], [0, np.nan, 0]]), np.ones((2, 3)), {}, "ray 1 is not finite"),
         (np.zeros((1, 3)), np.ones((1, 3)), {"tmin": np.nan}, "tmin holds NaN"),
         (np.zeros((2, 3)), np.ones((2, 3)), {"tmax": np.ones(3)}, "tmax must be"),
     ],
