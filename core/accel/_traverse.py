@@ -280,6 +280,14 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     t_gexit = t1
     t_vin = t0
     n_entries += 1
+    # Pad of the prefilter's segment box, once per ray: o + t d carries the
+    # rounding of its largest term, which for a ray from far away is |o| or
+    # |t d|, not the (small) result.  Every t of the traversal lies within the
+    # root's [t0, t1], so 3 (|o| + max(|t0|, |t1|) |d|) bounds the terms.
+    tr = max(abs(t0), abs(t1))
+    ex = 3.0 * SPAN_PAD * (abs(ox) + tr * abs(dx))
+    ey = 3.0 * SPAN_PAD * (abs(oy) + tr * abs(dy))
+    ez = 3.0 * SPAN_PAD * (abs(oz) + tr * abs(dz))
     depth = 0
     cursor = -1
     end = -1
@@ -332,12 +340,6 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             by_ = oy + tb * dy
             az_ = oz + ta * dz
             bz_ = oz + tb * dz
-            # o + t d carries the rounding of its largest term, which for a ray
-            # from far away is |o| or |t d|, not the (small) result.
-            tm = max(abs(ta), abs(tb))
-            ex = SPAN_PAD * (abs(ax_) + abs(bx_) + abs(ox) + tm * abs(dx))
-            ey = SPAN_PAD * (abs(ay_) + abs(by_) + abs(oy) + tm * abs(dy))
-            ez = SPAN_PAD * (abs(az_) + abs(bz_) + abs(oz) + tm * abs(dz))
             if (
                 min(ax_, bx_) - ex > grid_box[cg, 3]
                 or max(ax_, bx_) + ex < grid_box[cg, 0]
