@@ -21,15 +21,17 @@ mailboxed, since it may be listed in a later voxel the ray reaches), then by an
 exact slab test over [tmin, best hit]; a child that passes is mailboxed, the
 parent's frame is pushed (with the cursor into the voxel's item list) and the
 child is traversed over its whole ray interval; then the parent resumes with
-the voxel's next item.  After a voxel, the frame stops once the best hit lies
-inside it (t_best < voxel exit, with a rounding margin so the exit is never
-taken early), or once the ray leaves the grid.
+the voxel's next item.  After a voxel the ray steps to the next one, and the
+frame stops once that step leaves the grid or the new voxel starts beyond
+t_lim = min(grid exit, best hit) by more than a rounding margin (the best hit
+lay in the voxel just done; the margin keeps a voxel from being left early).
+t_lim follows every new best hit.
 
 Frame layout (row d of the scratch stacks):
 
 - ``istack[d]``: grid id, voxel steps left on x, y, z, item cursor, item end,
   steps left, cell (the voxel's index into ``cell_start``)
-- ``fstack[d]``: tMax x, y, z, tDelta x, y, z, grid exit t, voxel entry t
+- ``fstack[d]``: tMax x, y, z, tDelta x, y, z, t_lim, voxel entry t
 
 Step directions are not stored: they are the signs of the ray's direction
 (0 for a component that is 0.0 or -0.0, which then never steps).  The voxel is
@@ -64,7 +66,7 @@ from core.accel.layout import (
 )
 
 INF = np.inf
-#: relative margin on the voxel exit / entry comparisons: far above the
+#: relative margin on the voxel entry / t_lim comparison: far above the
 #: rounding of tMax after a few thousand incremental steps (~1e-13), far below
 #: anything that costs work.
 T_MARGIN = 1e-10
@@ -159,7 +161,7 @@ def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
     coordinate p = o + t0 d, with ``inv`` = 1 / d: (voxel index, voxels left
     before the index leaves the grid, tMax, tDelta).  An axis that never
     steps (tMax inf) gets r + 1 voxels left."""
-    i = int(math.floor((p - lo) * inv_cs))
+    i = int((p - lo) * inv_cs)  # truncation: below 0 clamps to 0 as floor would
     if i < 0:
         i = 0
     elif i > r - 1:
@@ -277,7 +279,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     g = 0
     (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
      steps_left) = _enter(acc, 0, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0)
-    t_gexit = t1
+    t_lim = t1
     t_vin = t0
     n_entries += 1
     # Pad of the prefilter's segment box, once per ray: o + t d carries the
@@ -300,7 +302,6 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             n_steps += 1
             if cursor == end:
                 n_empty += 1
-        t_vexit = min(tmx, tmy, tmz, t_gexit)
 
         # --- Test the voxel's items from the cursor on.
         descended = False
@@ -327,13 +328,14 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                         break
                     # Inclusive bound from now on, so a tie at t_best is seen (tie rule).
                     hi = next_up(t_best)
+                    t_lim = min(t_lim, t_best)
                 continue
             cg = -it - 1
             if mailbox[n_prims + cg] == stamp:
                 continue
             # Cheap prefilter: the ray's segment in this voxel, as a box.
             ta = max(t_vin, tmin)
-            tb = min(t_vexit, t_best)
+            tb = min(tmx, tmy, tmz, t_lim)  # voxel exit or best hit (t_lim <= t_best)
             ax_ = ox + ta * dx
             bx_ = ox + tb * dx
             ay_ = oy + ta * dy
@@ -368,13 +370,13 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             fstack[depth, 3] = tdx
             fstack[depth, 4] = tdy
             fstack[depth, 5] = tdz
-            fstack[depth, 6] = t_gexit
+            fstack[depth, 6] = t_lim
             fstack[depth, 7] = t_vin
             depth += 1
             g = cg
             (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
              steps_left) = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, c0)
-            t_gexit = c1
+            t_lim = c1
             t_vin = c0
             n_entries += 1
             cursor = -1
@@ -385,33 +387,28 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         if shadow and p_best >= 0:
             break
 
-        # --- Voxel done: stop this grid if the best hit lies inside it, else step.
-        margin = T_MARGIN * (abs(t_vexit) + abs(t_vin))
-        done = t_best < t_vexit - margin
-        if not done:
-            if tmx <= tmy and tmx <= tmz:
-                cell += stx
-                nx -= 1
-                t_vin = tmx
-                tmx += tdx
-                done = nx < 0
-            elif tmy <= tmz:
-                cell += cy
-                ny -= 1
-                t_vin = tmy
-                tmy += tdy
-                done = ny < 0
-            else:
-                cell += cz
-                nz -= 1
-                t_vin = tmz
-                tmz += tdz
-                done = nz < 0
-            steps_left -= 1
-            margin = T_MARGIN * abs(t_vin)
-            if steps_left <= 0 or t_vin > t_gexit + margin or t_vin > t_best + margin:
-                done = True
-        if not done:
+        # --- Voxel done: step; stop this grid once the step leaves it or the
+        # voxel left holds the best hit (the new voxel starts after t_lim).
+        if tmx <= tmy and tmx <= tmz:
+            cell += stx
+            nx -= 1
+            t_vin = tmx
+            tmx += tdx
+            done = nx < 0
+        elif tmy <= tmz:
+            cell += cy
+            ny -= 1
+            t_vin = tmy
+            tmy += tdy
+            done = ny < 0
+        else:
+            cell += cz
+            nz -= 1
+            t_vin = tmz
+            tmz += tdz
+            done = nz < 0
+        steps_left -= 1
+        if not (done or steps_left <= 0 or t_vin > t_lim + T_MARGIN * abs(t_vin)):
             cursor = -1
             continue
 
@@ -433,7 +430,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         tdx = fstack[depth, 3]
         tdy = fstack[depth, 4]
         tdz = fstack[depth, 5]
-        t_gexit = fstack[depth, 6]
+        t_lim = min(fstack[depth, 6], t_best)
         t_vin = fstack[depth, 7]
         rx = grid_res[g, 0]
         cy = sty * rx
