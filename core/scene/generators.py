@@ -20,6 +20,12 @@ name            what                                                  size
                 parallel to the image plane (the paper's Table 1)
 ``gears``       SPD-style gears: prisms over non-convex 144-vertex     per side
                 outlines (not the SPD file's exact layout)             1-64
+``mount``       SPD-style "mount": a fractal (diamond-square) height   level 1-10
+                field of 2 x 4^k triangles and 4 glass spheres over it
+``tree``        SPD-style "tree": a binary tree of 2^k - 1 cones with  levels 1-18
+                a sphere at every joint (green leaves at the tips)
+``rings``       SPD-style "rings": tilted rings of 12 cylinders and    layers 1-100
+                12 spheres each on concentric pentagons
 ==============  ====================================================  ==========
 
 Every generator is ``generator(size=None) -> Scene`` (``None``: the default
@@ -38,6 +44,7 @@ import numpy as np
 
 from core.errors import AdagridError
 from core.scene.model import (
+    SOURCE_CONE,
     SOURCE_PATCH,
     SOURCE_POLYGON,
     SOURCE_SPHERE,
@@ -59,13 +66,14 @@ FLAKE_RADIUS_RATIO = 1.0 / 3.0
 
 
 class _Parts:
-    """Collects triangles (grouped into source polygons) and spheres, then
-    numbers sources in global primitive order and builds the Scene."""
+    """Collects triangles (grouped into source polygons), spheres and cones,
+    then numbers sources in global primitive order and builds the Scene."""
 
     def __init__(self) -> None:
         self.materials: list[tuple[float, ...]] = []
         self.tris: list[tuple[np.ndarray, np.ndarray | None, np.ndarray, int, int]] = []
         self.spheres: list[tuple[np.ndarray, int]] = []
+        self.cones: list[tuple[np.ndarray, int]] = []
 
     def material(self, r, g, b, kd, ks, shine, t, ior) -> int:
         """NFF ``f`` order: colour, Kd, Ks, shine, T, index of refraction."""
@@ -99,6 +107,11 @@ class _Parts:
     def add_spheres(self, spheres: np.ndarray, material: int) -> None:
         self.spheres.append((np.asarray(spheres, dtype=np.float64).reshape(-1, 4), material))
 
+    def add_cones(self, cones: np.ndarray, material: int) -> None:
+        """Cones float64 (m, 8): base centre, base radius, apex centre, apex
+        radius (NFF ``c``; equal radii make a cylinder)."""
+        self.cones.append((np.asarray(cones, dtype=np.float64).reshape(-1, 8), material))
+
     def build(self, *, name: str, camera: Camera, lights, background=SPD_BACKGROUND) -> Scene:
         tri_v, tri_n, tri_s, mats, srcs, kinds = [], [], [], [], [], []
         next_source = 0
@@ -116,13 +129,14 @@ class _Parts:
             srcs.append(next_source + local)
             kinds.append(np.full(int(local[-1]) + 1, kind, dtype=np.int8))
             next_source += int(local[-1]) + 1
-        sph = []
-        for spheres, material in self.spheres:
-            sph.append(spheres)
-            mats.append(np.full(len(spheres), material, dtype=np.int32))
-            srcs.append(next_source + np.arange(len(spheres)))
-            kinds.append(np.full(len(spheres), SOURCE_SPHERE, dtype=np.int8))
-            next_source += len(spheres)
+        sph, con = [], []
+        for out, items, kind in ((sph, self.spheres, SOURCE_SPHERE), (con, self.cones, SOURCE_CONE)):
+            for rows, material in items:
+                out.append(rows)
+                mats.append(np.full(len(rows), material, dtype=np.int32))
+                srcs.append(next_source + np.arange(len(rows)))
+                kinds.append(np.full(len(rows), kind, dtype=np.int8))
+                next_source += len(rows)
         cat = lambda parts, shape, dtype: (  # noqa: E731
             np.concatenate(parts) if parts else np.zeros(shape, dtype=dtype)
         )
@@ -142,6 +156,7 @@ class _Parts:
             tri_normals=cat(tri_n, (0, 3, 3), np.float64),
             tri_smooth=cat(tri_s, (0,), bool),
             spheres=cat(sph, (0, 4), np.float64),
+            cones=cat(con, (0, 8), np.float64),
             prim_material=remap[prim_material],
             prim_source=cat(srcs, (0,), np.int64),
             source_kind=cat(kinds, (0,), np.int8),
@@ -163,6 +178,9 @@ SIZES = {
     "space": (1, 20000, 100, "(number of clusters)"),
     "patch": (1, 1024, 32, "(quads per patch edge)"),
     "gears": (1, 64, 4, "(gears per side)"),
+    "mount": (1, 10, 6, "(subdivision level)"),
+    "tree": (1, 18, 12, "(branch levels)"),
+    "rings": (1, 100, 11, "(pentagonal layers)"),
 }
 
 
@@ -654,6 +672,210 @@ def gears(size: int | None = None) -> Scene:
     )
 
 
+# -- SPD-style mount, tree and rings (written from the SPD's descriptions, not
+# its files' exact numbers) ------------------------------------------------------
+
+
+#: Seed of the mount's midpoint displacement (the scene is deterministic).
+MOUNT_SEED = 1997
+#: Amplitude factor per subdivision level (2^-H with roughness H = 0.8).
+MOUNT_ROUGHNESS = 2.0**-0.8
+
+
+def _neighbour_mean(h: np.ndarray, rows: np.ndarray, cols: np.ndarray, d: int) -> np.ndarray:
+    """Mean of the (up to 4) lattice neighbours at distance d of the points
+    (rows, cols) that lie inside ``h``."""
+    total = np.zeros(len(rows))
+    count = np.zeros(len(rows))
+    n = h.shape[0]
+    for dr, dc in ((-d, 0), (d, 0), (0, -d), (0, d)):
+        r, c = rows + dr, cols + dc
+        ok = (r >= 0) & (r < n) & (c >= 0) & (c < n)
+        total[ok] += h[r[ok], c[ok]]
+        count[ok] += 1
+    return total / count
+
+
+def _diamond_square(level: int, rng: np.random.Generator) -> np.ndarray:
+    """float64 (2^level + 1, 2^level + 1): a fractal height field by
+    diamond-square midpoint displacement; corners 0, the first centre 1 (the
+    peak), displacements uniform in +-amplitude, the amplitude shrinking by
+    MOUNT_ROUGHNESS a level."""
+    n = 2**level
+    h = np.zeros((n + 1, n + 1))
+    step, amp, first = n, 0.5, True
+    while step > 1:
+        half = step // 2
+        centre = np.arange(half, n, step)
+        cr, cc = np.meshgrid(centre, centre, indexing="ij")
+        mean = 0.25 * (h[cr - half, cc - half] + h[cr - half, cc + half] + h[cr + half, cc - half] + h[cr + half, cc + half])
+        h[cr, cc] = 1.0 if first else mean + amp * rng.uniform(-1.0, 1.0, mean.shape)
+        for r0, c0 in ((0, half), (half, 0)):
+            rr, cc2 = np.meshgrid(np.arange(r0, n + 1, step), np.arange(c0, n + 1, step), indexing="ij")
+            rr, cc2 = rr.ravel(), cc2.ravel()
+            h[rr, cc2] = _neighbour_mean(h, rr, cc2, half) + amp * rng.uniform(-1.0, 1.0, len(rr))
+        step, amp, first = half, amp * MOUNT_ROUGHNESS, False
+    return h
+
+
+def mount(size: int | None = None) -> Scene:
+    """SPD-style "mount": a fractal mountain over [-1, 1]^2 with four glass
+    spheres above it.  The height field is ``_diamond_square`` at level
+    ``size`` (default 6), each lattice cell two triangles (2 x 4^size
+    triangles; 6: 8,192, as the SPD's mount), shared corners exactly equal so
+    the surface has no cracks.  Not the SPD file's exact mountain."""
+    level = check_size("mount", size)
+    n = 2**level
+    h = 0.45 * np.clip(_diamond_square(level, np.random.default_rng(MOUNT_SEED)), -0.2, None)
+    xy = np.linspace(-1.0, 1.0, n + 1)
+    gx, gy = np.meshgrid(xy, xy, indexing="ij")
+    v = np.stack([gx, gy, h], axis=-1)  # (n + 1, n + 1, 3), x outer
+    p00, p10, p11, p01 = v[:-1, :-1], v[1:, :-1], v[1:, 1:], v[:-1, 1:]
+    # counter-clockwise seen from above: normals point up
+    tri = np.stack([np.stack([p00, p10, p11], axis=2), np.stack([p00, p11, p01], axis=2)], axis=2).reshape(-1, 3, 3)
+    parts = _Parts()
+    rock = parts.material(1.0, 0.9, 0.7, 0.5, 0.0, 0.0, 0.0, 1.0)
+    glass = parts.material(1.0, 1.0, 1.0, 0.0, 0.5, 30.0, 0.9, 1.5)
+    parts.triangles(tri, rock, SOURCE_TRIANGLE)
+    centres = np.array([[-0.45, -0.4], [0.4, -0.5], [0.35, 0.45], [-0.5, 0.35]])
+    radius = 0.14
+    top = float(h.max())
+    parts.add_spheres([(x, y, top + 1.5 * radius, radius) for x, y in centres], glass)
+    return parts.build(
+        name=f"mount-{level}",
+        camera=Camera(eye=(-1.6, -2.6, 1.5), at=(0.0, 0.0, 0.15), up=(0.0, 0.0, 1.0), angle=45.0, hither=0.01),
+        lights=[(-3.0, -2.0, 4.0), (2.5, -3.0, 3.0)],
+    )
+
+
+#: Tree: branch angles (degrees) either side of the parent's direction, the
+#: turn of the branching plane per level, and the shrink factors per level.
+TREE_ANGLES = (32.0, -24.0)
+TREE_TWIST = 90.0
+TREE_LENGTH = (0.78, 0.68)
+TREE_TAPER = 0.72
+
+
+def _rotate(v: np.ndarray, k: np.ndarray, angle: float) -> np.ndarray:
+    """Rows of ``v`` rotated by ``angle`` radians about the unit rows of ``k`` (Rodrigues)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return v * c + np.cross(k, v) * s + k * np.sum(k * v, axis=1, keepdims=True) * (1.0 - c)
+
+
+def tree(size: int | None = None) -> Scene:
+    """SPD-style "tree": a binary tree of ``size`` branch levels (default 12)
+    on a ground square.  Every branch is a cone (2^size - 1 of them; 12:
+    4,095) narrowing by TREE_TAPER to a joint sphere of the same radius; the
+    tips' spheres are green leaves, the rest bark.  Each branch forks into two
+    turned by TREE_ANGLES about an axis normal to it, the axis turning by
+    TREE_TWIST a level, so the crown fills 3D.  12 levels: 8,191 sources, the
+    SPD tree's count.  Not the SPD file's exact tree."""
+    levels = check_size("tree", size)
+    base = np.zeros((1, 3))
+    d = np.array([[0.0, 0.0, 1.0]])
+    axis = np.array([[1.0, 0.0, 0.0]])
+    length = np.array([1.0])
+    radius = 0.09
+    cones, joints = [], []
+    for level in range(levels):
+        top = base + length[:, None] * d
+        r_top = radius * TREE_TAPER
+        cones.append(np.column_stack([base, np.full(len(base), radius), top, np.full(len(base), r_top)]))
+        joints.append(np.column_stack([top, np.full(len(top), r_top)]))
+        if level == levels - 1:
+            break
+        kids = [_rotate(d, axis, math.radians(a)) for a in TREE_ANGLES]
+        d = np.stack(kids, axis=1).reshape(-1, 3)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        axis = np.repeat(axis, 2, axis=0)
+        axis = _rotate(axis, d, math.radians(TREE_TWIST))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        base = np.repeat(top, 2, axis=0)
+        length = (length[:, None] * np.array(TREE_LENGTH)[None]).reshape(-1)
+        radius = r_top
+    parts = _Parts()
+    ground = parts.material(0.4, 0.6, 0.3, 0.8, 0.0, 1.0, 0.0, 1.0)
+    bark = parts.material(0.55, 0.4, 0.25, 0.8, 0.1, 10.0, 0.0, 1.0)
+    leaf = parts.material(0.2, 0.7, 0.2, 0.7, 0.2, 20.0, 0.0, 1.0)
+    half = 4.0
+    parts.quads([[[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]], ground)
+    # leaves (the last level's joints) enlarged a little so the crown reads
+    leaves = joints[-1].copy()
+    leaves[:, 3] = max(leaves[0, 3] * 2.5, 0.02)
+    if len(joints) > 1:
+        parts.add_spheres(np.concatenate(joints[:-1]), bark)
+    parts.add_spheres(leaves, leaf)
+    parts.add_cones(np.concatenate(cones), bark)
+    return parts.build(
+        name=f"tree-{levels}",
+        camera=Camera(eye=(4.2, -5.6, 2.6), at=(0.0, 0.0, 1.6), up=(0.0, 0.0, 1.0), angle=45.0, hither=0.01),
+        lights=[(5.0, -4.0, 8.0), (-4.0, -3.0, 6.0)],
+    )
+
+
+#: Rings: segments per ring, ring radius and tube radius relative to the
+#: pentagons' spacing, and the tilt of a ring's plane (alternating sign).
+RING_SEGMENTS = 12
+RING_RADIUS = 0.62
+RING_TUBE = 0.06
+RING_TILT = 55.0
+
+
+def rings(size: int | None = None) -> Scene:
+    """SPD-style "rings": one ring at the centre and 5 j rings evenly spaced
+    along the j-th concentric pentagon (circumradius j), j = 1..``size``
+    (default 11: 331 rings), over a floor square.  A ring is RING_SEGMENTS
+    cylinders (cones of equal radii) between points of a circle of radius
+    RING_RADIUS, with a sphere at every joint; its plane stands tilted by
+    +-RING_TILT about the radial direction, alternating, so neighbours cross.
+    Not the SPD file's exact pattern."""
+    layers = check_size("rings", size)
+    centres = [np.zeros((1, 2))]
+    for j in range(1, layers + 1):
+        corner = j * np.stack([np.cos(np.arange(6) * 0.4 * math.pi + 0.5 * math.pi),
+                               np.sin(np.arange(6) * 0.4 * math.pi + 0.5 * math.pi)], axis=1)
+        f = np.arange(j) / j  # j rings per edge, 5 j per pentagon
+        centres.append((corner[:5, None] * (1.0 - f)[None, :, None] + corner[1:, None] * f[None, :, None]).reshape(-1, 2))
+    c2 = np.concatenate(centres)
+    m = len(c2)
+    z = RING_RADIUS + 0.2
+    c = np.column_stack([c2, np.full(m, z)])
+    radial = np.column_stack([c2, np.zeros(m)])
+    norm = np.linalg.norm(radial, axis=1, keepdims=True)
+    radial = np.where(norm > 0, radial / np.where(norm > 0, norm, 1.0), [[1.0, 0.0, 0.0]])
+    up = np.tile([0.0, 0.0, 1.0], (m, 1))
+    sign = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)
+    tilt = math.radians(RING_TILT)
+    # the ring's plane holds e1 (tangential) and e2 (vertical, tilted about the radial direction)
+    tangent = np.cross(up, radial)
+    e1 = radial
+    e2 = up * math.cos(tilt) + sign[:, None] * tangent * math.sin(tilt)
+    theta = 2.0 * math.pi * np.arange(RING_SEGMENTS) / RING_SEGMENTS
+    pts = c[:, None] + RING_RADIUS * (np.cos(theta)[None, :, None] * e1[:, None] + np.sin(theta)[None, :, None] * e2[:, None])
+    nxt = np.roll(pts, -1, axis=1)
+    r = np.full((m, RING_SEGMENTS, 1), RING_TUBE)
+    parts = _Parts()
+    floor = parts.material(0.7, 0.7, 0.7, 0.8, 0.0, 1.0, 0.0, 1.0)
+    colours = [parts.material(*rgb, 0.6, 0.4, 25.0, 0.0, 1.0) for rgb in ((0.9, 0.3, 0.2), (0.2, 0.5, 0.9), (0.9, 0.8, 0.2))]
+    half = layers + 1.5
+    parts.quads([[[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]], floor)
+    for k, mat in enumerate(colours):
+        sel = np.arange(m) % 3 == k
+        if np.any(sel):
+            parts.add_spheres(np.concatenate([pts[sel], r[sel]], axis=2).reshape(-1, 4), mat)
+    for k, mat in enumerate(colours):
+        sel = np.arange(m) % 3 == k
+        if np.any(sel):
+            parts.add_cones(np.concatenate([pts[sel], r[sel], nxt[sel], r[sel]], axis=2).reshape(-1, 8), mat)
+    extent = layers + 1.0
+    return parts.build(
+        name=f"rings-{layers}",
+        camera=Camera(eye=(0.35 * extent, -1.9 * extent, 1.5 * extent), at=(0.0, 0.0, 0.5), up=(0.0, 0.0, 1.0),
+                      angle=45.0, hither=0.01),
+        lights=[(extent, -2.0 * extent, 3.0 * extent), (-2.0 * extent, -extent, 2.0 * extent)],
+    )
+
+
 #: name -> generator(size=None) -> Scene.
 GENERATORS: dict[str, Callable[..., Scene]] = {
     "sphereflake": sphereflake,
@@ -663,6 +885,9 @@ GENERATORS: dict[str, Callable[..., Scene]] = {
     "space": space,
     "patch": patch,
     "gears": gears,
+    "mount": mount,
+    "tree": tree,
+    "rings": rings,
 }
 
 

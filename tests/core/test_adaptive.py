@@ -132,7 +132,8 @@ def test_exact_on_spd_scenes(name):
 
 
 @pytest.mark.parametrize("name,size", [("stadium", 2), ("space", 4), ("patch", 16), ("sphereflake", 3),
-                                       ("teapot", 4), ("tetra", 5), ("gears", 2)])
+                                       ("teapot", 4), ("tetra", 5), ("gears", 2), ("mount", 4),
+                                       ("tree", 8), ("rings", 3)])
 def test_exact_on_stress_scenes(name, size):
     scene = generate(name, size)
     s = build_accel(scene, "adaptive", max_levels=2)

@@ -13,12 +13,13 @@ import pytest
 from core.errors import AdagridError
 from core.scene import generators as gen
 from core.scene.generators import GENERATORS, generate
-from core.scene.model import SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE
+from core.scene.model import SOURCE_CONE, SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE
 from core.scene.teapot_data import TEAPOT_PATCHES, TEAPOT_VERTICES
 from tests.conftest import spd_path
 
 #: A small size of every generator, cheap enough to run everything on.
-SMALL = {"sphereflake": 2, "teapot": 3, "tetra": 3, "stadium": 2, "space": 7, "patch": 5, "gears": 2}
+SMALL = {"sphereflake": 2, "teapot": 3, "tetra": 3, "stadium": 2, "space": 7, "patch": 5, "gears": 2,
+         "mount": 2, "tree": 3, "rings": 2}
 
 
 def _scene_arrays(scene):
@@ -104,7 +105,8 @@ def _triangle_set(tris, digits=9):
 
 
 def test_registry_names():
-    assert set(GENERATORS) == {"sphereflake", "teapot", "tetra", "stadium", "space", "patch", "gears"}
+    assert set(GENERATORS) == {"sphereflake", "teapot", "tetra", "stadium", "space", "patch", "gears",
+                               "mount", "tree", "rings"}
 
 
 def test_unknown_name_lists_the_choices():
@@ -464,6 +466,9 @@ def test_source_kinds():
     assert set(generate("tetra", 2).source_kind.tolist()) == {SOURCE_TRIANGLE}
     assert set(generate("space", 4).source_kind.tolist()) == {SOURCE_TRIANGLE, SOURCE_SPHERE}
     assert set(generate("stadium", 1).source_kind.tolist()) == {SOURCE_POLYGON, SOURCE_PATCH, SOURCE_SPHERE}
+    assert set(generate("mount", 1).source_kind.tolist()) == {SOURCE_TRIANGLE, SOURCE_SPHERE}
+    assert set(generate("tree", 2).source_kind.tolist()) == {SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_CONE}
+    assert set(generate("rings", 1).source_kind.tolist()) == {SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_CONE}
 
 
 # -- NFF round trip ------------------------------------------------------------------------
@@ -516,3 +521,58 @@ def _parse_nff_geometry(path):
             i += k
         i += 1
     return {key: np.array(v) for key, v in out.items()}
+
+
+# -- mount, tree, rings ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("level", [1, 3, 6])
+def test_mount_counts_and_crack_free_upward_surface(level):
+    s = generate("mount", level)
+    assert s.n_triangles == 2 * 4**level and s.n_spheres == 4 and s.n_cones == 0
+    tri = s.tri_vertices
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert np.all(normal[:, 2] > 0)  # a height field seen from above
+    # crack free: every edge is shared by two triangles, or lies on the border
+    _, vid = np.unique(tri.reshape(-1, 3), axis=0, return_inverse=True)
+    vid = vid.reshape(-1, 3)
+    edges = np.sort(np.concatenate([vid[:, [0, 1]], vid[:, [1, 2]], vid[:, [2, 0]]]), axis=1)
+    _, count = np.unique(edges, axis=0, return_counts=True)
+    border = 4 * 2**level
+    assert np.sum(count == 1) == border and np.all(count <= 2)
+    # the glass spheres float above the whole mountain
+    sph = s.spheres
+    assert np.all(sph[:, 2] - sph[:, 3] > tri[:, :, 2].max())
+    assert np.all(s.materials[s.prim_material[s.n_triangles:], 6] > 0)  # transmissive
+
+
+@pytest.mark.parametrize("levels", [1, 4, 12])
+def test_tree_branches_join_their_parents(levels):
+    s = generate("tree", levels)
+    n = 2**levels - 1
+    assert s.n_cones == n and s.n_spheres == n and s.n_triangles == 2
+    cones = s.cones
+    assert np.all(cones[:, 3] > cones[:, 7])  # every branch narrows upwards
+    # level by level: branch k's children are 2k+1 and 2k+2, each starting at its top with its radius
+    parent = (np.arange(1, n) - 1) // 2
+    np.testing.assert_allclose(cones[1:, :3], cones[parent, 4:7], atol=1e-12)
+    np.testing.assert_allclose(cones[1:, 3], cones[parent, 7], rtol=1e-12)
+    # a joint sphere at every branch's top (the last level's are the leaves, larger)
+    rows = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+    np.testing.assert_allclose(rows(s.spheres[:, :3]), rows(cones[:, 4:7]), atol=1e-12)
+    assert np.all(cones[:, 6] > 0)  # above the ground
+
+
+@pytest.mark.parametrize("layers", [1, 3, 11])
+def test_rings_are_closed_chains_of_cylinders(layers):
+    s = generate("rings", layers)
+    count = 1 + 5 * layers * (layers + 1) // 2
+    seg = 12
+    assert s.n_cones == s.n_spheres == count * seg and s.n_triangles == 2
+    cones = s.cones
+    np.testing.assert_array_equal(cones[:, 3], cones[:, 7])  # cylinders
+    # every cylinder joins two sphere centres, and the spheres of one ring form a closed chain
+    ends = np.concatenate([cones[:, :3], cones[:, 4:7]])
+    centres = {tuple(c) for c in s.spheres[:, :3].tolist()}
+    assert all(tuple(e) in centres for e in ends.tolist())
+    assert np.all(cones[:, 2] - cones[:, 3] > 0) and np.all(cones[:, 6] - cones[:, 7] > 0)  # above the floor
