@@ -154,14 +154,14 @@ def _grow2(a, need):
 
 
 @njit(**JIT)
-def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, max_objects, max_levels,
+def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,
                     density, cell_budget, sub_base, big_item):
     """Voxelize one local grid and its subvoxel grids (steps 5-7).
 
     gbox (6,): the local grid's (padded) box; res int64 (3,): its voxels.
     ibox (k, 6), icode int64 (k,), is_prim bool (k,): its items' boxes and
     encoded ids (primitive >= 0, child grid -(g+1)), sorted by icode class;
-    tri, sph: the scene's triangles and spheres, so a primitive is listed only
+    tri, sph, cone: the scene's triangles, spheres and cones, so a primitive is listed only
     in the voxels its shape reaches (core.accel._grid_build, "Shapes").
     A voxel listing more than max_objects primitives gets a subvoxel grid over
     the bounding box of those primitives clipped to the voxel (Eq. 5 with the
@@ -217,7 +217,7 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, max_objects, max_
         nc = g_res[0] * g_res[1] * g_res[2]
         # Bin by the shared padding rule; rows: item rows per voxel, ascending.
         sel = qitems[s0:s1].copy()
-        cstart, local = _fill_kernel(ibox[sel], icode[sel], tri, sph, g_box, g_res[0], g_res[1], g_res[2], pad_epsilon(g_box))
+        cstart, local = _fill_kernel(ibox[sel], icode[sel], tri, sph, cone, g_box, g_res[0], g_res[1], g_res[2], pad_epsilon(g_box))
         rows = sel[local]
         if qi == 0:
             ref_used += cstart[nc]  # subvoxel grids count theirs when made

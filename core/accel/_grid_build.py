@@ -20,17 +20,19 @@ only ever adds a primitive to a voxel it almost touches.
 
 Shapes, not only boxes
 ----------------------
-A triangle or sphere whose box spans more than one voxel on two or more axes
-is listed only in the voxels its *surface* reaches (the padded voxel, tested
-exactly: the separating-axis test of Akenine-Moeller, "Fast 3D Triangle-Box
-Overlap Testing", 2001, and the distance from a sphere's centre to the voxel's
-nearest and farthest points), not in every voxel of its box.  A long diagonal
-sliver, a fan of cap triangles or a large sphere lists a fraction of the
-voxels its box covers; a primitive within one voxel on two axes reaches every
-voxel of its box along the third (it is connected), so those skip the test.
-The item's code says what it is (``codes[i]``: a global primitive index,
-triangles then spheres then cones in ``tri``, ``sph``; < 0 or a cone: the box
-is the shape).  Every test leans towards listing: a relative slack far above
+A primitive whose box spans more than one voxel on two or more axes is listed
+only in the voxels its *surface* reaches (the padded voxel, tested: exactly for
+triangles, by the separating-axis test of Akenine-Moeller, "Fast 3D
+Triangle-Box Overlap Testing", 2001, and for spheres, by the distance from the
+centre to the voxel's nearest and farthest points; for cones, by the capsule
+around the axis with the larger radius, i.e. the axis segment clipped against
+the voxel grown by that radius, a superset of the cone), not in every voxel of
+its box.  A long diagonal sliver or branch, a fan of cap triangles or a large
+sphere lists a fraction of the voxels its box covers; a primitive within one
+voxel on two axes reaches every voxel of its box along the third (it is
+connected), so those skip the test.  The item's code says what it is
+(``codes[i]``: a global primitive index, triangles then spheres then cones in
+``tri``, ``sph``, ``cone``; < 0, a child grid: the box is the shape).  Every test leans towards listing: a relative slack far above
 its rounding and far below the pad.  The caps on references below count by
 boxes: an upper bound of the shapes' references that also bounds the shape
 tests' work (one per voxel of an item's box), whatever the scene.
@@ -226,6 +228,37 @@ def _sphere_overlaps(sph, s, lo0, lo1, lo2, hi0, hi1, hi2):
 
 
 @njit(**JIT)
+def _cone_overlaps(cone, c, lo0, lo1, lo2, hi0, hi1, hi2):
+    """Cone ``cone[c]`` (base, radius, apex, radius) against the box [lo, hi]:
+    whether its axis segment meets the box grown by the larger radius on every
+    side (which holds the capsule, and so the cone, within that distance)."""
+    r = max(abs(cone[c, 3]), abs(cone[c, 7]))
+    s0 = 0.0
+    s1 = 1.0
+    for a in range(3):
+        lo = lo0 if a == 0 else (lo1 if a == 1 else lo2)
+        hi = hi0 if a == 0 else (hi1 if a == 1 else hi2)
+        p = cone[c, a]
+        d = cone[c, a + 4] - p
+        grow = r + SHAPE_SLACK * (r + abs(lo) + abs(hi) + abs(p) + abs(d))
+        lo -= grow
+        hi += grow
+        if d == 0.0:
+            if p < lo or p > hi:
+                return False
+            continue
+        ta = (lo - p) / d
+        tb = (hi - p) / d
+        if ta > tb:
+            ta, tb = tb, ta
+        s0 = max(s0, ta)
+        s1 = min(s1, tb)
+        if s0 > s1 + SHAPE_SLACK:
+            return False
+    return True
+
+
+@njit(**JIT)
 def _item_ranges(boxes, i, grid_box, res, eps, rng):
     """Voxel ranges of item box i into rng (6,): (inside, spans), spans the
     number of axes on which the range holds more than one voxel."""
@@ -250,19 +283,22 @@ def _voxel_side(grid_box, res, w, a, i, eps):
 
 
 @njit(**JIT)
-def _reaches(codes, tri, sph, i, grid_box, res, cw, eps, ix, iy, iz):
+def _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz):
     """Whether item i's shape reaches voxel (ix, iy, iz) padded by eps (see
     the module doc; items without a shape test: always); cw: the voxel edges."""
     p = codes[i]
     nt = tri.shape[0]
-    if p < 0 or p >= nt + sph.shape[0]:
+    ns = sph.shape[0]
+    if p < 0 or p >= nt + ns + cone.shape[0]:
         return True
     lo0, hi0 = _voxel_side(grid_box, res, cw[0], 0, ix, eps)
     lo1, hi1 = _voxel_side(grid_box, res, cw[1], 1, iy, eps)
     lo2, hi2 = _voxel_side(grid_box, res, cw[2], 2, iz, eps)
     if p < nt:
         return _tri_overlaps(tri, p, lo0, lo1, lo2, hi0, hi1, hi2)
-    return _sphere_overlaps(sph, p - nt, lo0, lo1, lo2, hi0, hi1, hi2)
+    if p < nt + ns:
+        return _sphere_overlaps(sph, p - nt, lo0, lo1, lo2, hi0, hi1, hi2)
+    return _cone_overlaps(cone, p - nt - ns, lo0, lo1, lo2, hi0, hi1, hi2)
 
 
 @njit(**JIT)
@@ -296,7 +332,7 @@ def fit_refs(boxes, grid_box, rx, ry, rz, eps, max_refs):
 
 
 @njit(**JIT)
-def _fill_kernel(boxes, codes, tri, sph, grid_box, rx, ry, rz, eps):
+def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     """Two-pass CSR binning: count, prefix sum, fill (items ascending per
     voxel).  Items whose shape is tested (``_reaches``) keep the outcome for
     up to 64 voxels of their box as bits for the second pass; larger ones
@@ -322,7 +358,7 @@ def _fill_kernel(boxes, codes, tri, sph, grid_box, rx, ry, rz, eps):
             for iy in range(ranges[i, 1], ranges[i, 4] + 1):
                 for ix in range(ranges[i, 0], ranges[i, 3] + 1):
                     if tested[i]:
-                        keep = _reaches(codes, tri, sph, i, grid_box, res, cw, eps, ix, iy, iz)
+                        keep = _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz)
                         if keep and j < 64:
                             bits[i] |= one << np.uint64(j)
                         j += 1
@@ -342,7 +378,7 @@ def _fill_kernel(boxes, codes, tri, sph, grid_box, rx, ry, rz, eps):
                         if j < 64:
                             keep = (bits[i] >> np.uint64(j)) & one != 0
                         else:
-                            keep = _reaches(codes, tri, sph, i, grid_box, res, cw, eps, ix, iy, iz)
+                            keep = _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz)
                         j += 1
                         if not keep:
                             continue
@@ -352,15 +388,17 @@ def _fill_kernel(boxes, codes, tri, sph, grid_box, rx, ry, rz, eps):
     return counts, items
 
 
-def no_shapes(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(codes, tri, sph) for k items binned by their boxes alone."""
-    return np.full(k, -1, np.int64), np.zeros((0, 3, 3)), np.zeros((0, 4))
+def no_shapes(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(codes, tri, sph, cone) for k items binned by their boxes alone."""
+    return np.full(k, -1, np.int64), np.zeros((0, 3, 3)), np.zeros((0, 4)), np.zeros((0, 8))
 
 
-def scene_shapes(scene) -> tuple[np.ndarray, np.ndarray]:
-    """(tri (nt, 3, 3), sph (ns, 4)) of a scene, for items coded by global primitive index."""
+def scene_shapes(scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tri (nt, 3, 3), sph (ns, 4), cone (nc, 8)) of a scene, for items
+    coded by global primitive index."""
     return (np.ascontiguousarray(scene.tri_vertices, dtype=np.float64).reshape(-1, 3, 3),
-            np.ascontiguousarray(scene.spheres, dtype=np.float64).reshape(-1, 4))
+            np.ascontiguousarray(scene.spheres, dtype=np.float64).reshape(-1, 4),
+            np.ascontiguousarray(scene.cones, dtype=np.float64).reshape(-1, 8))
 
 
 def fill_cells(item_boxes, grid_box, res, eps: float | None = None, shapes=None) -> tuple[np.ndarray, np.ndarray]:
@@ -369,7 +407,7 @@ def fill_cells(item_boxes, grid_box, res, eps: float | None = None, shapes=None)
     ``item_boxes`` float64 (k, 6), ``grid_box`` float64 (6,), ``res`` (rx, ry, rz).
     Every item is listed in each voxel its box, padded by ``eps`` (default
     ``pad_epsilon(grid_box)``), overlaps, and that its shape reaches when
-    ``shapes`` = (codes (k,), tri, sph) says what each item is (module doc);
+    ``shapes`` = (codes (k,), tri, sph, cone) says what each item is (module doc);
     items wholly outside the grid are not listed.  Returns CSR
     ``(cell_start int64 (C + 1,), cell_items int64 (M,))``
     with C = rx * ry * rz, voxel (ix, iy, iz) at ``(iz * ry + iy) * rx + ix``,
@@ -382,8 +420,8 @@ def fill_cells(item_boxes, grid_box, res, eps: float | None = None, shapes=None)
     if min(rx, ry, rz) < 1:
         raise ValueError(f"fill_cells: resolution {res} must be >= 1 on every axis")
     e = pad_epsilon(gbox) if eps is None else float(eps)
-    codes, tri, sph = no_shapes(len(boxes)) if shapes is None else shapes
-    return _fill_kernel(boxes, np.ascontiguousarray(codes, dtype=np.int64), tri, sph, gbox, rx, ry, rz, e)
+    codes, tri, sph, cone = no_shapes(len(boxes)) if shapes is None else shapes
+    return _fill_kernel(boxes, np.ascontiguousarray(codes, dtype=np.int64), tri, sph, cone, gbox, rx, ry, rz, e)
 
 
 def check_grid_accel(accel, n_prims: int) -> None:

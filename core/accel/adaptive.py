@@ -304,9 +304,9 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
 def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_levels, density, max_cells):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
-    and their subvoxel grids into one Accel.  shapes: the scene's (tri, sph)
-    (_grid_build.scene_shapes)."""
-    tri, sph = shapes
+    and their subvoxel grids into one Accel.  shapes: the scene's (tri, sph,
+    cone) (_grid_build.scene_shapes)."""
+    tri, sph, cone = shapes
     # Tight boxes bottom-up, each padded (the shared rule of _grid_build), so a
     # parent holds its padded children.
     boxes = _merge.box_union_by_label(prim_grid, bounds, n_local)
@@ -341,7 +341,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
         res = np.array(fit_refs(ibox, boxes[g], *res, pad_epsilon(boxes[g]),
                                 MAX_REFS_PER_ITEM * max(len(icode), 1)), np.int64)
         gb, gr, gl, cnt, its = _ag.voxelize_family(
-            boxes[g], res, ibox, icode, is_prim, tri, sph, max_objects, max_levels,
+            boxes[g], res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,
             density, left, n_local + n_sub, float(BIG_ITEM),
         )
         nc0 = int(np.prod(gr[0]))
@@ -380,13 +380,27 @@ class StructureError(AssertionError):
 
 
 def _surface_points(scene, p: int, k: int = 8) -> np.ndarray:
-    """float64 (m, 3): a lattice of points on triangle or sphere ``p`` (global
-    index): barycentric steps of 1/k, or 4 k^2 points spread over the sphere."""
-    nt = scene.n_triangles
+    """float64 (m, 3): a lattice of points on primitive ``p`` (global index):
+    barycentric steps of 1/k on a triangle, 4 k^2 points spread over a
+    sphere, k + 1 rings of 4 k points along a cone."""
+    nt, ns = scene.n_triangles, scene.n_spheres
     if p < nt:
         v = scene.tri_vertices[p]
         ij = np.array([(i, j) for i in range(k + 1) for j in range(k + 1 - i)], np.float64) / k
         return v[0] + ij[:, :1] * (v[1] - v[0]) + ij[:, 1:] * (v[2] - v[0])
+    if p >= nt + ns:
+        cone = scene.cones[p - nt - ns]
+        base, apex = cone[:3], cone[4:7]
+        w = apex - base
+        w = w / np.linalg.norm(w)
+        u = np.cross(w, np.eye(3)[int(np.argmin(np.abs(w)))])
+        u /= np.linalg.norm(u)
+        v = np.cross(w, u)
+        s = np.linspace(0.0, 1.0, k + 1)[:, None, None]
+        phi = 2.0 * math.pi * np.arange(4 * k) / (4 * k)
+        ring = np.cos(phi)[None, :, None] * u + np.sin(phi)[None, :, None] * v
+        r = (abs(cone[3]) + s * (abs(cone[7]) - abs(cone[3])))
+        return (base + s * (apex - base) + r * ring).reshape(-1, 3)
     c, r = scene.spheres[p - nt, :3], abs(scene.spheres[p - nt, 3])
     m = 4 * k * k
     z = 1.0 - (2.0 * np.arange(m) + 1.0) / m
@@ -411,9 +425,8 @@ def check_structure(accel: Accel, scene, *, max_cells: int | None = None) -> Non
       overlaps and in no voxel it misses;
     - every primitive belongs to exactly one local grid, which contains its
       box, and each grid lists it (or a subvoxel grid holding it) in every
-      voxel that its box overlaps (cones) or, for triangles and spheres,
-      which are listed by their shape (core.accel._grid_build), in every
-      voxel holding one of a lattice of points on its surface.
+      voxel holding one of a lattice of points on its surface (primitives are
+      listed by their shape, core.accel._grid_build).
 
     Meant for tests and ``ADAGRID_DEBUG=1`` builds: Python loops, O(references).
     """
@@ -566,25 +579,13 @@ def check_structure(accel: Accel, scene, *, max_cells: int | None = None) -> Non
             owner[p] = g
     if n and (owner < 0).any():
         fail(f"primitive {int(np.flatnonzero(owner < 0)[0])} is in no grid")
-    n_shaped = scene.n_triangles + scene.n_spheres
     for g in range(G):
         for p in held[g]:
-            b = pbox[p]
-            if level[g] == 0:
-                if not inside(b, gbox[g]):
-                    fail(f"primitive {p} pokes out of its local grid {g}")
-                region = b
-            else:
-                region = np.concatenate([np.maximum(b[:3], gbox[g, :3]), np.minimum(b[3:], gbox[g, 3:])])
-                region[3:] = np.maximum(region[3:], region[:3])
-            if p < n_shaped:
-                pts = _surface_points(scene, p)
-                pts = pts[np.all((pts >= gbox[g, :3] + tol) & (pts <= gbox[g, 3:] - tol), axis=1)]
-                cells = np.unique(point_cells(g, pts)).tolist()
-                what = "which its surface reaches"
-            else:
-                cells = must_cells(g, region, False).tolist()
-                what = "which its box overlaps"
+            if level[g] == 0 and not inside(pbox[p], gbox[g]):
+                fail(f"primitive {p} pokes out of its local grid {g}")
+            pts = _surface_points(scene, p)
+            pts = pts[np.all((pts >= gbox[g, :3] + tol) & (pts <= gbox[g, 3:] - tol), axis=1)]
+            cells = np.unique(point_cells(g, pts)).tolist()
             for c in cells:
                 ok = False
                 for it in voxel_items[c].tolist():
@@ -592,4 +593,4 @@ def check_structure(accel: Accel, scene, *, max_cells: int | None = None) -> Non
                         ok = True
                         break
                 if not ok:
-                    fail(f"primitive {p} is missing from voxel {c - cell0[g]} of grid {g}, {what}")
+                    fail(f"primitive {p} is missing from voxel {c - cell0[g]} of grid {g}, which its surface reaches")

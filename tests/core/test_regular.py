@@ -125,9 +125,10 @@ def clip_polygon(poly, lo, hi):
 
 def test_fill_cells_lists_shapes_only_where_their_surface_reaches():
     # Long slivers, a fan, small and degenerate (segment, point) triangles, big and small
-    # spheres, and a box-only item: each shape against an independent
-    # reference (polygon clipping for triangles, a dense point set on the
-    # spheres), the box-only item and the non-spanning ones by their boxes.
+    # spheres, thin diagonal cones and cylinders and a fat cone, and a box-only item: each
+    # shape against an independent reference (polygon clipping for triangles, a dense
+    # point set on the spheres and cones, and for cones the distance from their axis),
+    # the box-only item and the non-spanning ones by their boxes.
     rng = np.random.default_rng(5)
     fan = [np.array([[4.0, 4.0, 4.0], [4.0 + 3.9 * np.cos(t), 4.0 + 3.9 * np.sin(t), 4.1],
                      [4.0 + 3.9 * np.cos(t + 0.05), 4.0 + 3.9 * np.sin(t + 0.05), 4.2]]) for t in np.linspace(0, 6, 12)]
@@ -136,18 +137,36 @@ def test_fill_cells_lists_shapes_only_where_their_surface_reaches():
     degenerate = [np.array([[1.0, 1.0, 1.0], [6.0, 6.0, 6.0], [3.5, 3.5, 3.5]]), np.full((3, 3), 2.5)]
     tri = np.ascontiguousarray(np.array(fan + slivers + small + degenerate))
     sph = np.array([[4.0, 4.0, 4.0, 3.5], [1.0, 7.0, 2.0, 0.3], [6.0, 2.0, 6.0, 1.6], [2.0, 2.0, 2.0, 0.0]])
-    nt = len(tri)
+    cone = np.array([[0.2, 0.3, 0.4, 0.1, 7.6, 7.8, 7.5, 0.05], [7.5, 0.5, 1.0, 0.08, 0.5, 7.0, 7.0, 0.08],
+                     [3.0, 3.0, 3.0, 1.2, 5.0, 5.0, 5.0, 0.3], [1.0, 6.5, 4.0, 0.02, 6.5, 1.5, 4.5, 0.2]])
+    nt, ns = len(tri), len(sph)
+    rc = np.maximum(cone[:, 3], cone[:, 7])[:, None]
+    cone_box = np.c_[np.minimum(cone[:, :3], cone[:, 4:7]) - rc, np.maximum(cone[:, :3], cone[:, 4:7]) + rc]
     boxes = np.concatenate([np.c_[tri.min(axis=1), tri.max(axis=1)], np.c_[sph[:, :3] - sph[:, 3:], sph[:, :3] + sph[:, 3:]],
-                            [[1.0, 1.0, 1.0, 6.0, 6.0, 6.0]]])
-    codes = np.concatenate([np.arange(nt + len(sph)), [-1]]).astype(np.int64)
+                            cone_box, [[1.0, 1.0, 1.0, 6.0, 6.0, 6.0]]])
+    codes = np.concatenate([np.arange(nt + ns + len(cone)), [-1]]).astype(np.int64)
     grid_box = np.array([0.0, 0.0, 0.0, 8.0, 8.0, 8.0])
     res, eps = (9, 7, 8), 1e-9
-    start, items = fill_cells(boxes, grid_box, res, eps=eps, shapes=(codes, tri, sph))
+    start, items = fill_cells(boxes, grid_box, res, eps=eps, shapes=(codes, tri, sph, cone))
     by_box = naive_fill(boxes, grid_box, res, eps)
     cs = 8.0 / np.asarray(res)
     u = rng.standard_normal((20000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
+    # cone surfaces: points along the axis times a ring of directions normal to it
+    s_ax = np.linspace(0.0, 1.0, 400)[:, None]
+    phi = np.linspace(0.0, 2 * np.pi, 90, endpoint=False)
+    cone_pts, cone_axis = [], []
+    for b, r0, a, r1 in zip(cone[:, :3], cone[:, 3], cone[:, 4:7], cone[:, 7]):
+        w = (a - b) / np.linalg.norm(a - b)
+        e1 = np.cross(w, [0.0, 0.0, 1.0] if abs(w[2]) < 0.9 else [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(w, e1)
+        axis = b + s_ax * (a - b)
+        ring = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+        cone_pts.append((axis[:, None] + (r0 + s_ax[:, :, None] * (r1 - r0)) * ring[None]).reshape(-1, 3))
+        cone_axis.append(axis)
     dropped = 0
+    cone_dropped = 0
     for c, want_box in enumerate(by_box):
         got = set(items[start[c]:start[c + 1]].tolist())
         assert got <= want_box, f"voxel {c}: listed outside the item's box"
@@ -166,6 +185,15 @@ def test_fill_cells_lists_shapes_only_where_their_surface_reaches():
                     reaches = True
                 else:  # no sample inside: then it must not reach it by much
                     reaches = None
+            elif nt + ns <= i < nt + ns + len(cone) and spans >= 2:
+                j = i - nt - ns
+                if np.all((cone_pts[j] >= lo) & (cone_pts[j] <= hi), axis=1).any():
+                    reaches = True
+                else:
+                    # the axis's distance to the voxel, over its samples (spacing ~0.03 here)
+                    gap = np.linalg.norm(np.maximum(np.maximum(lo - cone_axis[j], cone_axis[j] - hi), 0.0), axis=1).min()
+                    reaches = False if gap > np.sqrt(3.0) * rc[j, 0] + 0.05 else None
+                    cone_dropped += reaches is None and i not in got
             else:
                 reaches = True
             if reaches is None:
@@ -173,7 +201,7 @@ def test_fill_cells_lists_shapes_only_where_their_surface_reaches():
                 continue
             assert (i in got) == reaches, f"voxel {c}, item {i}: listed {i in got}, reaches {reaches}"
     assert sum(len(w) for w in by_box) > len(items) + 100  # the shapes drop many box voxels
-    assert dropped > 0
+    assert dropped > 0 and cone_dropped > 0
 
 
 def test_regular_build_stats_and_invariants():
