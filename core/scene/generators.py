@@ -859,13 +859,10 @@ def rings(size: int | None = None) -> Scene:
     colours = [parts.material(*rgb, 0.6, 0.4, 25.0, 0.0, 1.0) for rgb in ((0.9, 0.3, 0.2), (0.2, 0.5, 0.9), (0.9, 0.8, 0.2))]
     half = layers + 1.5
     parts.quads([[[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]]], floor)
-    for k, mat in enumerate(colours):
+    for k, mat in enumerate(colours):  # (the scene lists every sphere before every cone)
         sel = np.arange(m) % 3 == k
         if np.any(sel):
             parts.add_spheres(np.concatenate([pts[sel], r[sel]], axis=2).reshape(-1, 4), mat)
-    for k, mat in enumerate(colours):
-        sel = np.arange(m) % 3 == k
-        if np.any(sel):
             parts.add_cones(np.concatenate([pts[sel], r[sel], nxt[sel], r[sel]], axis=2).reshape(-1, 8), mat)
     extent = layers + 1.0
     return parts.build(
