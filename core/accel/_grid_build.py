@@ -32,8 +32,9 @@ sphere lists a fraction of the voxels its box covers; a primitive within one
 voxel on two axes reaches every voxel of its box along the third (it is
 connected), so those skip the test.  The item's code says what it is
 (``codes[i]``: a global primitive index, triangles then spheres then cones in
-``tri``, ``sph``, ``cone``; < 0, a child grid: the box is the shape).  Every test leans towards listing: a relative slack far above
-its rounding and far below the pad.  The caps on references below count by
+``tri``, ``sph``, ``cone``; < 0, a child grid: the box is the shape).  Every
+test leans towards listing: a relative slack far above its rounding and far
+below the pad.  The caps on references below count by
 boxes: an upper bound of the shapes' references that also bounds the shape
 tests' work (one per voxel of an item's box), whatever the scene.
 """

@@ -399,7 +399,7 @@ def _surface_points(scene, p: int, k: int = 8) -> np.ndarray:
         s = np.linspace(0.0, 1.0, k + 1)[:, None, None]
         phi = 2.0 * math.pi * np.arange(4 * k) / (4 * k)
         ring = np.cos(phi)[None, :, None] * u + np.sin(phi)[None, :, None] * v
-        r = (abs(cone[3]) + s * (abs(cone[7]) - abs(cone[3])))
+        r = abs(cone[3]) + s * (abs(cone[7]) - abs(cone[3]))
         return (base + s * (apex - base) + r * ring).reshape(-1, 3)
     c, r = scene.spheres[p - nt, :3], abs(scene.spheres[p - nt, 3])
     m = 4 * k * k

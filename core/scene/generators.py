@@ -785,11 +785,8 @@ def tree(size: int | None = None) -> Scene:
         if level == levels - 1:
             break
         kids = [_rotate(d, axis, math.radians(a)) for a in TREE_ANGLES]
-        d = np.stack(kids, axis=1).reshape(-1, 3)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        axis = np.repeat(axis, 2, axis=0)
-        axis = _rotate(axis, d, math.radians(TREE_TWIST))
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        d = _unit(np.stack(kids, axis=1).reshape(-1, 3))[0]
+        axis = _unit(_rotate(np.repeat(axis, 2, axis=0), d, math.radians(TREE_TWIST)))[0]
         base = np.repeat(top, 2, axis=0)
         length = (length[:, None] * np.array(TREE_LENGTH)[None]).reshape(-1)
         radius = r_top
@@ -841,8 +838,8 @@ def rings(size: int | None = None) -> Scene:
     z = RING_RADIUS + 0.2
     c = np.column_stack([c2, np.full(m, z)])
     radial = np.column_stack([c2, np.zeros(m)])
-    norm = np.linalg.norm(radial, axis=1, keepdims=True)
-    radial = np.where(norm > 0, radial / np.where(norm > 0, norm, 1.0), [[1.0, 0.0, 0.0]])
+    radial, norm = _unit(radial)
+    radial[norm == 0] = (1.0, 0.0, 0.0)  # the centre ring
     up = np.tile([0.0, 0.0, 1.0], (m, 1))
     sign = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)
     tilt = math.radians(RING_TILT)
