@@ -28,6 +28,7 @@ class RenderPlan:
     tile_size: int
     rects: list  #: [(x0, y0, x1, y1), ...] row-major: core.render.tiles.tile_rects
     structure_key: str
+    content_hash: str  #: the scene's (core Scene.content_hash): what the structure must be built from
 
 
 def camera_from_dict(d: dict) -> Camera:
@@ -37,7 +38,9 @@ def camera_from_dict(d: dict) -> Camera:
     )
 
 
-def plan_render(settings: Settings, scene_id: str, file_camera: dict | None, body: RenderCreate) -> RenderPlan:
+def plan_render(settings: Settings, content_hash: str, file_camera: dict | None, body: RenderCreate) -> RenderPlan:
+    """``content_hash``: the scene's (core Scene.content_hash), which keys the
+    structure; ``file_camera``: the upload's camera, the default view."""
     # The renderer's modules, loaded on the first render rather than at start-up.
     from core.render.camera import camera_frame
     from core.render.options import RenderOptions
@@ -102,4 +105,4 @@ def plan_render(settings: Settings, scene_id: str, file_camera: dict | None, bod
             f"max_tiles = {settings.max_tiles}: use a larger tile_size or raise ADAGRID_MAX_TILES",
             limit="max_tiles",
         )
-    return RenderPlan(camera, options, kind, params, body.tile_size, rects, structure_key(scene_id, kind, params))
+    return RenderPlan(camera, options, kind, params, body.tile_size, rects, structure_key(content_hash, kind, params), content_hash)

@@ -5,9 +5,10 @@ The service enqueues by dotted path (``worker.tasks.trace_tiles``) and never
 imports worker code.  What a worker needs is in the render's job spec, a JSON
 document written once per render at ``keys["spec"]``; every job's only
 argument is the spec key, so a job stays small however many tiles a render
-has.  The spec (version 1)::
+has.  The spec (version 2)::
 
-    {"version": 1, "render_id", "scene_id",
+    {"version": 2, "render_id", "scene_id" (the upload), "content_hash" (its scene's:
+     a stored structure must be of it),
      "scene_key":  hash with the uploaded file ("data", "filename"),
      "camera": core Camera fields, "options": RenderOptions.to_dict(),
      "kind", "params" (complete), "width", "height", "tiles" (count), "tile_size",
@@ -75,7 +76,7 @@ log = logging.getLogger("adagrid.service")
 
 TILE_FUNC = "worker.tasks.trace_tiles"
 STITCH_FUNC = "worker.tasks.stitch"
-SPEC_VERSION = 1
+SPEC_VERSION = 2
 _LIVE = ("queued", "building", "tracing", "stitching")
 
 
@@ -112,6 +113,7 @@ class RQExecutor:
             "version": SPEC_VERSION,
             "render_id": rid,
             "scene_id": scene_id,
+            "content_hash": plan.content_hash,
             "scene_key": self.store.scene_key(scene_id),
             "camera": plan.camera,
             "options": plan.options,

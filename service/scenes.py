@@ -3,6 +3,8 @@ it with core's readers within the primitive limit, and the public summary."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import PurePath
 
 from fastapi import HTTPException, Request
@@ -59,6 +61,18 @@ def load_scene(data: bytes, filename: str, max_prims: int):
     return scene
 
 
+def upload_id(scene) -> str:
+    """The id of an upload: its scene's content hash and its camera.  Two files
+    with the same geometry and other cameras are two uploads, each rendering
+    from its own camera by default; they share one content hash, and so one
+    cached structure."""
+    cam = scene.camera
+    view = None if cam is None else [list(cam.eye), list(cam.at), list(cam.up), cam.angle, cam.hither,
+                                     cam.width, cam.height]
+    canon = json.dumps([scene.content_hash(), view], separators=(",", ":"), default=float)
+    return hashlib.sha256(b"adagrid-upload-v1" + canon.encode()).hexdigest()
+
+
 def scene_meta(scene, filename: str) -> dict:
     """The ScenePublic fields of a parsed scene (JSON-ready)."""
     cam = scene.camera
@@ -67,7 +81,8 @@ def scene_meta(scene, filename: str) -> dict:
         camera = {"from": list(cam.eye), "at": list(cam.at), "up": list(cam.up), "angle": cam.angle,
                   "hither": cam.hither, "width": cam.width, "height": cam.height}
     return {
-        "scene_id": scene.content_hash(),
+        "scene_id": upload_id(scene),
+        "content_hash": scene.content_hash(),
         "filename": filename,
         "n_prims": scene.n_prims,
         "n_triangles": scene.n_triangles,

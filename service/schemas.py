@@ -36,7 +36,10 @@ class CameraPublic(BaseModel):
 
 
 class ScenePublic(BaseModel):
-    scene_id: str = Field(description="canonical content hash of the scene (SHA-256)")
+    scene_id: str = Field(description="the upload's id (SHA-256 of the scene's content hash and its camera): "
+                                      "the same geometry with another camera is another scene id")
+    content_hash: str = Field(description="canonical hash of everything a structure build reads (SHA-256): "
+                                          "uploads that differ only in their camera share it, and one cached structure")
     filename: str
     n_prims: int = Field(description="primitives after triangulation")
     n_triangles: int

@@ -9,8 +9,9 @@ service owns this layout; a worker never derives a key name itself: every
 name it needs travels in the render's job spec (``spec["keys"]``, see
 ``service.queue``), so worker code and service code share no module.
 
-- ``P scene:{sid}``             hash: ``data`` (the uploaded bytes), ``filename``, ``meta`` (JSON ScenePublic)
-- ``P scene:{sid}:owners``      set of owner tags that uploaded it (stored once, visible per owner)
+- ``P scene:{sid}``             hash: ``data`` (the uploaded bytes), ``filename`` (the first upload's:
+  it tells the format), ``meta:{owner}`` (JSON ScenePublic of that owner's upload: its file name; a
+  scene is visible to the owners that uploaded it)
 - ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
   tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
   ``cache_hit`` ("1"/"0", absent until known), ``build_s trace_s stitch_s`` (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles)
@@ -110,14 +111,14 @@ class MemoryStore:
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
         """Store a scene once; True when it is new to ``owner``."""
         with self._lock:
-            entry = self._scenes.setdefault(sid, {"data": data, "filename": filename, "meta": meta, "owners": set()})
-            new = owner not in entry["owners"]
-            entry["owners"].add(owner)
+            entry = self._scenes.setdefault(sid, {"data": data, "filename": filename, "meta": {}})
+            new = owner not in entry["meta"]
+            entry["meta"].setdefault(owner, meta)
             return new
 
     def scene_meta(self, owner: str, sid: str) -> dict | None:
         entry = self._scenes.get(sid)
-        return entry["meta"] if entry and owner in entry["owners"] else None
+        return entry["meta"].get(owner) if entry else None
 
     def scene_data(self, sid: str) -> tuple[bytes, str] | None:
         entry = self._scenes.get(sid)
@@ -228,17 +229,12 @@ class RedisStore:
         pipe = self.redis.pipeline(transaction=True)
         pipe.hsetnx(key, "data", data)
         pipe.hsetnx(key, "filename", filename)
-        pipe.hsetnx(key, "meta", json.dumps(meta))
-        pipe.sadd(f"{key}:owners", owner)
+        pipe.hsetnx(key, f"meta:{owner}", json.dumps(meta))
         return bool(pipe.execute()[-1])
 
     def scene_meta(self, owner: str, sid: str) -> dict | None:
-        key = self.scene_key(sid)
-        pipe = self.redis.pipeline(transaction=False)
-        pipe.sismember(f"{key}:owners", owner)
-        pipe.hget(key, "meta")
-        mine, meta = pipe.execute()
-        return json.loads(meta) if mine and meta else None
+        meta = self.redis.hget(self.scene_key(sid), f"meta:{owner}")
+        return json.loads(meta) if meta else None
 
     def scene_data(self, sid: str) -> tuple[bytes, str] | None:
         data, filename = self.redis.hmget(self.scene_key(sid), "data", "filename")

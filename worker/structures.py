@@ -82,7 +82,7 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
         if data is not None:
             try:
                 s = structure_from_bytes(data)
-                if s.scene_hash != spec["scene_id"] or s.kind != spec["kind"]:
+                if s.scene_hash != spec["content_hash"] or s.kind != spec["kind"]:
                     raise CorruptStructure(f"entry holds {s.kind} of scene {s.scene_hash}")
             except CorruptStructure as err:
                 log.warning("structure %s is corrupt or foreign (%s): dropping and rebuilding", key, err)

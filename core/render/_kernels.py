@@ -22,20 +22,40 @@ Shading (SPD "Testing Procedures")
 local = ambient Kd C + sum over lights of I_l Lc (Kd C (N.L) + Ks (R.V)^shine)
 with I_l = sqrt(L) / (2 L) for L lights, C the surface colour, Lc the light
 colour, N the shading normal (interpolated for patches), R the mirror of L
-about N, V towards the viewer.  No shadow ray is cast when N.L <= 0.  Surfaces
-are hit from both sides: an opaque surface's shading normal is turned to face
-the incoming ray; a transmitter decides entering or leaving by the geometric
-normal and refracts by Snell's law with its index of refraction, total
-internal reflection sending the transmitted weight along the mirror direction
-(counted as a reflected ray).
+about N, V towards the viewer.  Surfaces are hit from both sides, and both
+normals are turned to face the incoming ray before anything else; a
+transmitter decides entering or leaving by the geometric normal.
 
-The back face of an opaque surface (geometric normal facing away from the
-incoming ray: the inside of a closed mesh, the underside of the teapot's lid)
-is lit by the ambient term only and casts no shadow rays.  Such points are
-inside a solid or behind a sheet, so their shadow rays would nearly all be
-blocked; the published SPD counts leave them out: with them the teapot has
-17 % too many blocked shadow rays, without them it is within 0.1 % (shadow
-rays -0.85 %).  Transmitters are lit on both sides.
+The ray tree follows the SPD Readme's rules, the same for every scene:
+
+- rule 8: a ray hitting a reflective (Ks > 0) *or transmitting* (T > 0)
+  surface spawns a reflection ray, depth permitting; a transmitter with
+  Ks = 0 (the gears' glass) too, its ray carrying weight 0;
+- rule 9: a transmitter also spawns a refraction ray (Snell's law, the
+  material's index), unless total internal reflection occurs: then the
+  reflection ray, which is made anyway, carries the transmitted weight too;
+- rule 10: no shadow ray where N.L <= 0, with N facing the incoming ray, on
+  transmitters too (a point on the inside of a glass sphere is lit through
+  the glass from the light's side of the sphere's interior);
+- rule 2: opaque surfaces are one-sided: the back face of an opaque surface
+  (geometric normal facing away from the incoming ray: the inside of a closed
+  mesh, the underside of the teapot's lid) is lit by the ambient term only and
+  casts no shadow rays, but still reflects (the teapot is double-sided, and
+  counting its back faces' reflections is what its published counts hold).
+  Such points are inside a solid or behind a sheet, so their shadow rays
+  would nearly all be blocked; with them the teapot has 17 % too many blocked
+  shadow rays, without them it is within 0.1 %.  Transmitters are lit on both
+  sides, so a closed glass solid (a gear, a sphere) is entered through its
+  front faces and left through its back faces, each a full surface.
+
+These are the rules of Haines' reference tracer, and the ray counts land on
+his table (the SPD Readme) on every scene it lists.  Havran & Sixta's
+invariants (GOLEM) differ where their tracer's rules do: it tests N.L with a
+transmitter's outward normal even when the ray leaves the solid (mount: 12 %
+fewer shadow rays, 71 % fewer blocked; this tracer with that one change gives
+mount +0.6 % shadow rays against their count), and it skips geometry within a
+fixed distance of a ray's origin (balls' secondary rays, see
+tests/core/test_spd_invariants.py).
 
 Self-intersection
 -----------------
@@ -272,21 +292,16 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
             continue
         cosi = -(rdx * nsx + rdy * nsy + rdz * nsz)
 
-        # -- reflection -----------------------------------------------------
-        if ks > 0.0:
-            mx = rdx + 2.0 * cosi * nsx
-            my = rdy + 2.0 * cosi * nsy
-            mz = rdz + 2.0 * cosi * nsz
-            mn = math.sqrt(mx * mx + my * my + mz * mz)
-            mx /= mn
-            my /= mn
-            mz /= mn
-            side = 1.0 if ngx * mx + ngy * my + ngz * mz >= 0.0 else -1.0
-            sp = _push(stack, sp,
-                       offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
-                       mx, my, mz, wr * ks, wg * ks, wb * ks, depth + 1.0, KIND_REFL, 0.0)
-
-        # -- refraction (Snell; total internal reflection mirrors) ----------
+        # -- reflection and refraction (SPD rules 8 and 9) ------------------
+        # Every reflective or transmitting surface spawns a reflection ray,
+        # a transmitter with Ks = 0 too (the gears' glass: the published
+        # counts hold these rays; their weight, Ks, is 0).  A transmitter
+        # also spawns a refraction ray by Snell's law, unless total internal
+        # reflection occurs: then the transmitted weight joins the
+        # reflection ray, and no refraction ray is made.
+        if ks <= 0.0 and tr <= 0.0:
+            continue
+        refl_w = ks
         if tr > 0.0:
             ior = mats[m, M_IOR]
             if ior <= 0.0:
@@ -294,24 +309,31 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
             eta = 1.0 / ior if entering else ior
             k = 1.0 - eta * eta * (1.0 - cosi * cosi)
             if k < 0.0:
-                qx = rdx + 2.0 * cosi * nsx
-                qy = rdy + 2.0 * cosi * nsy
-                qz = rdz + 2.0 * cosi * nsz
-                qkind = KIND_REFL
+                refl_w = ks + tr
             else:
                 a = eta * cosi - math.sqrt(k)
                 qx = eta * rdx + a * nsx
                 qy = eta * rdy + a * nsy
                 qz = eta * rdz + a * nsz
-                qkind = KIND_REFR
-            qn = math.sqrt(qx * qx + qy * qy + qz * qz)
-            qx /= qn
-            qy /= qn
-            qz /= qn
-            side = 1.0 if ngx * qx + ngy * qy + ngz * qz >= 0.0 else -1.0
-            sp = _push(stack, sp,
-                       offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
-                       qx, qy, qz, wr * tr, wg * tr, wb * tr, depth + 1.0, qkind, 0.0)
+                qn = math.sqrt(qx * qx + qy * qy + qz * qz)
+                qx /= qn
+                qy /= qn
+                qz /= qn
+                side = 1.0 if ngx * qx + ngy * qy + ngz * qz >= 0.0 else -1.0
+                sp = _push(stack, sp,
+                           offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
+                           qx, qy, qz, wr * tr, wg * tr, wb * tr, depth + 1.0, KIND_REFR, 0.0)
+        mx = rdx + 2.0 * cosi * nsx
+        my = rdy + 2.0 * cosi * nsy
+        mz = rdz + 2.0 * cosi * nsz
+        mn = math.sqrt(mx * mx + my * my + mz * mz)
+        mx /= mn
+        my /= mn
+        mz /= mn
+        side = 1.0 if ngx * mx + ngy * my + ngz * mz >= 0.0 else -1.0
+        sp = _push(stack, sp,
+                   offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
+                   mx, my, mz, wr * refl_w, wg * refl_w, wb * refl_w, depth + 1.0, KIND_REFL, 0.0)
 
 
 @njit(**KERNEL)

@@ -7,6 +7,7 @@ import sys
 import warnings
 
 from core.errors import AdagridError
+from core.scene.nff import CONE_FORMS
 from core.scene.model import MAT_IOR, MAT_KD, MAT_KS, MAT_SHINE, MAT_T, Scene
 
 
@@ -21,6 +22,9 @@ def register(subparsers) -> None:
     g.add_argument("name", metavar="NAME", help="generator name (see the error for the list)")
     g.add_argument("--size", type=int, default=None, help="size / recursion level (generator's default if omitted)")
     g.add_argument("-o", "--output", required=True, metavar="FILE.nff", help="NFF file to write")
+    g.add_argument("--cone-form", choices=CONE_FORMS, default="spd",
+                   help="how cones are written: 'spd' on one line as the SPD programs write them "
+                        "(default), 'nff' as the NFF document shows them (c, then base and apex lines)")
     g.set_defaults(func=_generate)
 
 
@@ -108,7 +112,7 @@ def _generate(args) -> int:
     if args.name not in generators.GENERATORS:
         raise AdagridError(f"unknown scene generator {args.name!r}; choose one of {', '.join(sorted(generators.GENERATORS))}")
     scene = generators.generate(args.name, args.size)
-    write_nff(scene, args.output)
+    write_nff(scene, args.output, cone_form=args.cone_form)
     print(f"wrote {args.output}: {scene.n_source:,} source primitives, {scene.n_prims:,} primitives, hash {scene.content_hash()[:16]}",
           file=sys.stderr)
     return 0

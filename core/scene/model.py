@@ -250,19 +250,29 @@ class Scene:
 
     # -- identity ------------------------------------------------------------
     def content_hash(self) -> str:
-        """Canonical SHA-256 (hex) of geometry, materials, lights and background.
+        """Canonical SHA-256 (hex) of everything a render or a structure build
+        reads but the camera: geometry, materials, lights, background and the
+        modeler hierarchy (the adaptive build starts from its groups).
 
-        Independent of the file's formatting, its name and the camera; the
-        service keys its caches by it."""
+        Independent of the file's formatting, its name, the group names and
+        the camera; the structure cache is keyed by it.  A scene without
+        groups hashes as it did before groups were part of the hash."""
         h = self._cache.get("hash")
         if h is None:
             sha = hashlib.sha256(b"adagrid-scene-v1")
-            for name in (
-                "tri_vertices", "tri_normals", "tri_smooth", "spheres", "sphere_inside",
-                "cones", "cone_inside", "prim_material", "prim_source", "source_kind",
-                "materials", "lights", "background",
-            ):
-                a = np.ascontiguousarray(getattr(self, name))
+            fields = [
+                ("tri_vertices", self.tri_vertices), ("tri_normals", self.tri_normals),
+                ("tri_smooth", self.tri_smooth), ("spheres", self.spheres),
+                ("sphere_inside", self.sphere_inside), ("cones", self.cones),
+                ("cone_inside", self.cone_inside), ("prim_material", self.prim_material),
+                ("prim_source", self.prim_source), ("source_kind", self.source_kind),
+                ("materials", self.materials), ("lights", self.lights), ("background", self.background),
+            ]
+            groups = self._canonical_groups()
+            if groups is not None:
+                fields.append(("prim_node", groups))
+            for name, a in fields:
+                a = np.ascontiguousarray(a)
                 a = a.astype(a.dtype.newbyteorder("<"), copy=False)
                 if a.dtype.kind == "f":
                     a = a + 0.0  # -0.0 and 0.0 are the same scene
@@ -271,6 +281,22 @@ class Scene:
             h = sha.hexdigest()
             self._cache["hash"] = h
         return h
+
+    def _canonical_groups(self) -> np.ndarray | None:
+        """int64 (n,): the modeler groups renumbered by first use (-1: none),
+        or None when no primitive is in a group (the build then ignores the
+        hierarchy, and so does the hash)."""
+        if self.prim_node is None or len(self.node_names) == 0:
+            return None
+        node = np.asarray(self.prim_node, dtype=np.int64)
+        if not (node >= 0).any():
+            return None
+        used, first = np.unique(node[node >= 0], return_index=True)
+        rank = np.empty(len(used), np.int64)
+        rank[np.argsort(first, kind="stable")] = np.arange(len(used))
+        out = np.full(len(node), -1, np.int64)
+        out[node >= 0] = rank[np.searchsorted(used, node[node >= 0])]
+        return out
 
     def with_camera(self, camera: Camera | None) -> "Scene":
         return replace(self, camera=camera, _cache={})

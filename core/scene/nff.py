@@ -15,6 +15,8 @@ Entities (one keyword line each, some followed by data lines)::
     c                         cone / cylinder, then two lines:
     bx by bz base_radius        base centre and radius
     ax ay az apex_radius        apex centre and radius (negative radii: inside visible)
+    c bx by bz br ax ay az ar   the same on one line, as the SPD programs write it
+                                (the base alone on the c line, apex next, reads too)
     s x y z radius            sphere (negative radius: inside visible)
     p k                       polygon, then k lines "x y z"
     pp k                      polygonal patch, then k lines "x y z nx ny nz"
@@ -38,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.errors import LimitError, SceneError
+from core.errors import AdagridError, LimitError, SceneError
 from core.scene.model import (
     SOURCE_CONE, SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE, Camera, Scene,
 )
@@ -245,11 +247,17 @@ class _Reader:
         self.source_kind.append(SOURCE_SPHERE)
 
     def cone_entity(self, toks, lineno: int, it) -> None:
+        """A cone in any layout the SPD programs write: ``c`` alone with the base
+        and apex lines after it (the NFF document, older SPD releases), all
+        eight numbers on the ``c`` line (``lib_output_cylcone`` of SPD 3.x), or
+        the base on the ``c`` line and the apex on the next."""
         ent = _ENTITY["c"]
-        if len(toks) > 1:
-            raise self.error(lineno, ent, "extra numbers: 'c' stands alone; base and apex follow on the next 2 lines")
         ends = []
-        for which in ("base", "apex"):
+        if len(toks) > 1:
+            vals = self.floats(toks[1:], lineno, ent, (4, 8),
+                               " on the 'c' line (base 'x y z radius', then the apex's 4)")
+            ends = [vals[:4]] if len(vals) == 4 else [vals[:4], vals[4:]]
+        for which in ("base", "apex")[len(ends):]:
             nxt = next(it, None)
             if nxt is None:
                 raise self.error(lineno, ent, f"the file ends before the cone's {which} line")
@@ -476,8 +484,16 @@ def _loop_of(tris: np.ndarray, normals: np.ndarray):
     return np.array([pts[j][0] for j in order]), np.array([pts[j][1] for j in order])
 
 
-def write_nff(scene: Scene, path_or_file) -> None:
+#: Layouts of a cone that write_nff can write: "spd", one line
+#: ``c bx by bz br ax ay az ar`` as the SPD programs print it; "nff", the NFF
+#: document's ``c`` line followed by the base and apex lines.
+CONE_FORMS = ("spd", "nff")
+
+
+def write_nff(scene: Scene, path_or_file, *, cone_form: str = "spd") -> None:
     """Write ``scene`` as NFF to a path or a text file object.
+
+    ``cone_form`` is one of CONE_FORMS; both read back to the same scene.
 
     Sources are written in order: a polygon source whose triangles are exactly
     what the reader makes of their outline is written as that outline (``p k``
@@ -486,16 +502,19 @@ def write_nff(scene: Scene, path_or_file) -> None:
     generator, say) is written as one ``p 3`` / ``pp 3`` per triangle, and a
     warning says how many.
     """
+    if cone_form not in CONE_FORMS:
+        raise AdagridError(f"cone_form {cone_form!r}: choose one of {', '.join(CONE_FORMS)}")
     if hasattr(path_or_file, "write"):
-        _write(scene, path_or_file)
+        _write(scene, path_or_file, cone_form)
     else:
         with open(path_or_file, "w", encoding="ascii", newline="\n") as f:
-            _write(scene, f)
+            _write(scene, f, cone_form)
 
 
-def _write(scene: Scene, out) -> None:
+def _write(scene: Scene, out, cone_form: str) -> None:
     buf = io.StringIO()
     w = buf.write
+    sep = " " if cone_form == "spd" else "\n"  # between the c, base and apex parts
     w(f"# {scene.name or 'scene'}: written by adagrid\n")
     cam = scene.camera
     if cam is not None:
@@ -524,7 +543,7 @@ def _write(scene: Scene, out) -> None:
         if first >= nt + ns:
             c = scene.cones[first - nt - ns]
             sign = -1.0 if scene.cone_inside[first - nt - ns] else 1.0
-            w(f"c\n{_fmt(c[:3])} {_fmt([sign * c[3]])}\n{_fmt(c[4:7])} {_fmt([sign * c[7]])}\n")
+            w(f"c{sep}{_fmt(c[:3])} {_fmt([sign * c[3]])}{sep}{_fmt(c[4:7])} {_fmt([sign * c[7]])}\n")
             continue
         if first >= nt:
             s = scene.spheres[first - nt]

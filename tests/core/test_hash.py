@@ -118,3 +118,24 @@ def test_primitive_order_changes_the_hash():
     a = "s 0 0 0 1\ns 5 0 0 1\n"
     b = "s 5 0 0 1\ns 0 0 0 1\n"
     assert h(a) != h(b)
+
+
+OBJ = """v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 0 0\nv 6 0 0\nv 5 1 0\nv 0 0 5\nv 1 0 5\nv 0 1 5
+{g1}f 1 2 3\n{g2}f 4 5 6\n{g3}f 7 8 9\n"""
+
+
+def obj_hash(g1="", g2="", g3="") -> str:
+    from core.scene.io import load_scene_bytes
+
+    return load_scene_bytes(OBJ.format(g1=g1, g2=g2, g3=g3).encode(), "m.obj").content_hash()
+
+
+def test_the_modeler_groups_the_build_reads_are_part_of_the_hash():
+    """The adaptive build starts from the OBJ groups, so a grouped and an
+    ungrouped file of the same geometry are two scenes to the structure cache;
+    the groups' names are not (the build never reads them)."""
+    plain = obj_hash()
+    grouped = obj_hash("g a\n", "", "g b\n")
+    assert grouped != plain
+    assert obj_hash("g x\n", "", "g y\n") == grouped  # names do not matter
+    assert obj_hash("g a\n", "g b\n", "") != grouped  # membership does

@@ -88,6 +88,18 @@ def test_cones_and_cylinders():
     assert s.source_kind.tolist() == [SOURCE_CONE] * 3
 
 
+def test_cones_in_every_layout_the_spd_programs_write_read_the_same():
+    """SPD 3.x writes ``c bx by bz br ax ay az ar`` on one line (lib_output_cylcone),
+    older releases and the NFF document three lines; the base alone on the c line
+    with the apex after it reads too.  Comments and spacing do not matter."""
+    three = read_nff("f 1 0 0 0.5 0.5 3 0 1\nc\n0 0 0 1\n0 0 2 0.5\nc\n1 1 1 -1\n1 1 3 -1\n")
+    one = read_nff("f 1 0 0 0.5 0.5 3 0 1\nc 0 0 0 1 0 0 2 0.5\nc  1 1 1 -1\t1 1 3 -1  # cylinder\n")
+    split = read_nff("f 1 0 0 0.5 0.5 3 0 1\nc 0 0 0 1\n0 0 2 0.5\nc 1 1 1 -1\n1 1 3 -1\n")
+    assert one.cones.tolist() == three.cones.tolist() == split.cones.tolist()
+    assert one.cone_inside.tolist() == three.cone_inside.tolist() == [False, True]
+    assert one.content_hash() == three.content_hash() == split.content_hash()
+
+
 def test_polygons_patches_and_source_map():
     text = (
         "p 3\n0 0 0\n1 0 0\n0 1 0\n"
@@ -161,7 +173,13 @@ ERRORS = [
     ("c\n0 0 0 1\n0 0 1 -1\n", 1, "c (cone)", ["differ in sign"]),
     ("c\n0 0 0 1\n", 1, "c (cone)", ["file ends", "apex"]),
     ("c\n0 0 0 1\n0 0 1\n", 3, "c (cone)", ["missing numbers", "apex"]),
-    ("c 1\n0 0 0 1\n0 0 1 1\n", 1, "c (cone)", ["extra numbers"]),
+    ("c 1\n0 0 0 1\n0 0 1 1\n", 1, "c (cone)", ["missing numbers", "on the 'c' line", "expected 4 or 8, found 1"]),
+    ("c 0 0 0 1 0 0 1\n", 1, "c (cone)", ["expected 4 or 8, found 7"]),
+    ("c 0 0 0 1 0 0 1 1 5\n", 1, "c (cone)", ["extra numbers", "found 9"]),
+    ("c 0 0 0 1 0 0 0 2\n", 1, "c (cone)", ["base and apex coincide"]),
+    ("c 0 0 0 1 0 0 x 1\n", 1, "c (cone)", ["'x' is not a number"]),
+    ("c 0 0 0 1\ns 0 0 0 1\n", 2, "c (cone)", ["expected the cone's apex line", "'s'"]),
+    ("c 0 0 0 1\n", 1, "c (cone)", ["file ends", "apex"]),
     ("p 4\n0 0 0\n1 0 0\n1 1 0\n", 1, "p (polygon)", ["file ends after 3 of its 4 vertices"]),
     ("p 4\n0 0 0\n1 0 0\n1 1 0\ns 0 0 0 1\n", 1, "p (polygon)", ["expected 4 vertices, found 3", "'s' on line 5"]),
     ("p 3\n0 0 0\n1 0\n0 1 0\n", 3, "p (polygon)", ["missing numbers", "vertex 2 of 3"]),

@@ -146,18 +146,21 @@ def reference_render(scene, structure, camera, options):
         if depth < options.max_depth:
             mirror = d - 2 * (d @ ns) * ns
             mirror /= np.linalg.norm(mirror)
-            if ks > 0:
-                out = out + ks * trace(moved(point, ng, mirror), mirror, depth + 1, "reflected", 0.0)
+            # SPD rules 8 and 9: reflective or transmitting -> a reflection ray;
+            # transmitting -> also a refraction ray, unless totally reflected.
+            weight = ks
             if tr > 0:
                 eta = 1 / ior if entering else ior
                 cosi = -(d @ ns)
                 k = 1 - eta * eta * (1 - cosi * cosi)
                 if k < 0:
-                    out = out + tr * trace(moved(point, ng, mirror), mirror, depth + 1, "reflected", 0.0)
+                    weight = ks + tr
                 else:
                     q = eta * d + (eta * cosi - math.sqrt(k)) * ns
                     q /= np.linalg.norm(q)
                     out = out + tr * trace(moved(point, ng, q), q, depth + 1, "refracted", 0.0)
+            if ks > 0 or tr > 0:
+                out = out + weight * trace(moved(point, ng, mirror), mirror, depth + 1, "reflected", 0.0)
         return out
 
     o, d, tmin = eye_rays(camera, options.sampling)
@@ -222,12 +225,16 @@ def test_back_face_of_an_opaque_surface_gets_ambient_only():
 
 
 def test_refraction_straight_through_a_glass_sphere():
-    # The centre ray enters and leaves along the axis: two refracted rays, the
-    # inner one hits the back, the outer one misses; no lights, no Ks.
+    # The centre ray enters and leaves along the axis; no lights, no Ks.  SPD
+    # rules 8 and 9: every hit on the glass also spawns a reflection ray (of
+    # weight Ks = 0), so the tree is: eye -> front; reflected R2 (misses) and
+    # refracted T2 -> back; there R3 bounces inside (-> front, -> back, -> front
+    # at depth 5: 3 hits) and every inside hit refracts out and misses (T3, T4,
+    # T5).  Only the weight-0.9 path eye -> T2 -> T3 carries colour.
     scene = one_sphere([1, 1, 1, 0.0, 0.0, 1, 0.9, 1.5], np.zeros((0, 6)))
     rgb, st = render_image(scene, build_accel(scene, "brute"), options=RenderOptions(ambient=0.0))
     r = st["rays"]
-    assert (r["refracted"], r["refracted_hits"], r["reflected"], r["shadow"]) == (2, 1, 0, 0)
+    assert (r["refracted"], r["refracted_hits"], r["reflected"], r["reflected_hits"], r["shadow"]) == (4, 1, 4, 3, 0)
     np.testing.assert_allclose(rgb[0, 0], 0.81 * np.array([0.2, 0.4, 0.6]), rtol=1e-6)
 
 

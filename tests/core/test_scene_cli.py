@@ -105,6 +105,24 @@ def test_generate_writes_nff_that_reads_back(tmp_path, capsys):
     assert read_nff(out).content_hash() == want.content_hash()
 
 
+@pytest.mark.parametrize("name", ["tree", "rings"])
+def test_generated_cones_in_either_form_read_back_to_the_same_scene(tmp_path, capsys, name):
+    """``--cone-form spd`` writes each cone on its c line, as the SPD programs do;
+    ``--cone-form nff`` writes the NFF document's three lines.  Both read back
+    to the generator's scene."""
+    want = generators.generate(name, 2)
+    assert want.n_cones > 0
+    texts = {}
+    for form in ("spd", "nff"):
+        out = tmp_path / f"{form}.nff"
+        assert main(["generate", name, "--size", "2", "--cone-form", form, "-o", str(out)]) == 0
+        texts[form] = out.read_text()
+        assert read_nff(out).content_hash() == want.content_hash()
+    one_line = [ln for ln in texts["spd"].splitlines() if ln.startswith("c ")]
+    assert len(one_line) == want.n_cones and all(len(ln.split()) == 9 for ln in one_line)
+    assert texts["nff"].count("\nc\n") == want.n_cones and "\nc " not in texts["nff"]
+
+
 def test_generate_unknown_name_lists_the_names(tmp_path, capsys):
     assert main(["generate", "nonesuch", "-o", str(tmp_path / "x.nff")]) == 2
     err = capsys.readouterr().err

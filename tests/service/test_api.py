@@ -16,6 +16,7 @@ from core.render.image import png_bytes
 from core.render.options import RenderOptions
 from core.render.tiles import render_image
 from core.scene.io import load_scene_bytes
+from service.scenes import upload_id
 from tests.service.conftest import OTHER_SCENE, SCENE, make_client, wait_done
 
 KIND = "regular"
@@ -47,7 +48,8 @@ def test_upload_returns_hash_counts_and_camera_and_is_idempotent(client):
     first = upload(client)
     assert first.status_code == 201, first.text
     body = first.json()
-    assert body["scene_id"] == scene.content_hash()
+    assert body["content_hash"] == scene.content_hash()
+    assert body["scene_id"] == upload_id(scene) != body["content_hash"]
     assert (body["n_prims"], body["n_spheres"], body["n_triangles"]) == (scene.n_prims, 2, scene.n_triangles)
     assert body["sources"] == scene.source_counts()
     assert body["camera"]["from"] == [0, -6, 2] and (body["camera"]["width"], body["camera"]["height"]) == (40, 30)
@@ -173,6 +175,42 @@ def test_concurrent_renders_of_a_new_scene_build_once(client):
     assert sorted(b["cache_hit"] for b in bodies) == [False, True, True]
 
 
+def test_the_same_geometry_with_another_camera_is_its_own_upload_sharing_one_structure(client):
+    """An upload's camera is what it gets back and what its renders use by
+    default; the structure (view-independent) is built once for both."""
+    other_view = SCENE.replace(b"from 0 -6 2", b"from 5 -4 3")
+    assert other_view != SCENE
+    first, second = upload(client).json(), upload(client, other_view).json()
+    assert upload(client, other_view).status_code == 200  # idempotent per upload
+    assert first["scene_id"] != second["scene_id"] and first["content_hash"] == second["content_hash"]
+    assert second["camera"]["from"] == [5, -4, 3] and first["camera"]["from"] == [0, -6, 2]
+    assert client.get(f"/v1/scenes/{first['scene_id']}").json()["camera"]["from"] == [0, -6, 2]
+    done = []
+    for data, sid in ((SCENE, first["scene_id"]), (other_view, second["scene_id"])):
+        rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": KIND}}).json()["render_id"]
+        done.append(wait_done(client, rid))
+        png = client.get(f"/v1/renders/{rid}/image.png").content
+        assert png == reference_png(data)[0]  # rendered from this upload's own camera
+    assert [d["camera"]["from"] for d in done] == [[0, -6, 2], [5, -4, 3]]
+    assert [d["cache_hit"] for d in done] == [False, True]
+    assert client.app.state.executor.cache.builds == 1
+
+
+def test_grouped_and_ungrouped_files_of_one_geometry_get_their_own_structures(client):
+    """The adaptive build reads the OBJ groups: the groups are part of the
+    structure's key, and the two builds differ."""
+    plain = b"".join(b"v %d 0 0\nv %d 1 0\nv %d 0 1\n" % (i, i, i) for i in range(8))
+    faces = b"".join(b"f %d %d %d\n" % (3 * i + 1, 3 * i + 2, 3 * i + 3) for i in range(8))
+    grouped = plain + b"g left\n" + faces[: faces.index(b"f 13")] + b"g right\n" + faces[faces.index(b"f 13"):]
+    a = upload(client, plain + faces, "m.obj").json()
+    b = upload(client, grouped, "m.obj").json()
+    assert a["content_hash"] != b["content_hash"] and a["scene_id"] != b["scene_id"]
+    for sid in (a["scene_id"], b["scene_id"]):
+        rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": "adaptive"}}).json()["render_id"]
+        assert wait_done(client, rid)["cache_hit"] is False
+    assert client.app.state.executor.cache.builds == 2
+
+
 def test_cancel_and_partial_image(client):
     sid = upload(client).json()["scene_id"]
     rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": KIND}, "tile_size": 8,
@@ -266,9 +304,12 @@ def test_api_keys_isolate_owners():
         assert_error(c.get(f"/v1/renders/{rid}/image.png?partial=1", headers=b), 404, "not_found")
         assert_error(c.delete(f"/v1/renders/{rid}", headers=b), 404, "not_found")
         assert wait_done(c, rid, headers=a)["status"] == "done"
-        # b uploading the same scene makes it b's too (201: new to b), without a second copy.
-        assert upload(c, headers=b).status_code == 201
-        assert c.get(f"/v1/scenes/{sid}", headers=b).status_code == 200
+        # b uploading the same scene makes it b's too (201: new to b), without a
+        # second copy; b sees the file name it gave, not a's.
+        assert upload(c, headers=b, filename="mine.nff").status_code == 201
+        assert c.get(f"/v1/scenes/{sid}", headers=b).json()["filename"] == "mine.nff"
+        assert c.get(f"/v1/scenes/{sid}", headers=a).json()["filename"] == "scene.nff"
+        assert len(c.app.state.store._scenes) == 1
 
 
 # -- health, docs, internal errors -------------------------------------------------------

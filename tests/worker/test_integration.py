@@ -114,7 +114,8 @@ def test_corrupt_cached_structure_is_dropped_and_rebuilt(client, redis_db):
     sid = upload(client, data)
     from core.accel.structure import accel_params
 
-    key = f"{PREFIX}struct:{structure_key(sid, 'regular', accel_params('regular'))}"
+    content_hash = load_scene_bytes(data, "scene.nff").content_hash()  # structures are keyed by it
+    key = f"{PREFIX}struct:{structure_key(content_hash, 'regular', accel_params('regular'))}"
     redis_db.set(key, b"ADAGRID\x01\x00\x00\x00garbage")
     body = render(client, sid, {"accel": {"kind": "regular"}, "tile_size": 16})
     assert body["status"] == "done" and body["cache_hit"] is False, body

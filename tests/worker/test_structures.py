@@ -22,7 +22,7 @@ def env(monkeypatch):
     redis = _redis_or_skip()
     redis.flushdb()
     scene = load_scene_bytes(SCENE, "s.nff")
-    spec = {"scene_id": scene.content_hash(), "kind": "regular", "params": accel_params("regular"),
+    spec = {"scene_id": "upload-id", "content_hash": scene.content_hash(), "kind": "regular", "params": accel_params("regular"),
             "lease_s": 2.0, "structure_ttl_s": 60,
             "keys": {"structure": "t:struct", "structure_lock": "t:struct:lock"}}
     builds = []
@@ -52,7 +52,7 @@ def test_concurrent_workers_build_once_and_share_the_bytes(env):
     assert len(builds) == 1
     assert sorted(built for _, built, _ in results) == [False, False, False, True]
     stored = structure_from_bytes(redis.get("t:struct"))
-    assert stored.kind == "regular" and stored.scene_hash == spec["scene_id"]
+    assert stored.kind == "regular" and stored.scene_hash == spec["content_hash"]
     assert not redis.exists("t:struct:lock")
 
 
@@ -76,4 +76,4 @@ def test_corrupt_entry_is_dropped_and_rebuilt(env, blob):
     redis.set("t:struct", blob)
     s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
     assert built and len(builds) == 1 and s.kind == "regular"
-    assert structure_from_bytes(redis.get("t:struct")).scene_hash == spec["scene_id"]
+    assert structure_from_bytes(redis.get("t:struct")).scene_hash == spec["content_hash"]

@@ -23,7 +23,7 @@ def create_render(scene_id: str, body: RenderCreate, response: Response, owner: 
     meta = store.scene_meta(owner, scene_id)
     if meta is None:
         raise HTTPException(404, f"no scene {scene_id}: upload it with POST /v1/scenes")
-    plan = plan_render(settings, scene_id, meta["camera"], body)
+    plan = plan_render(settings, meta["content_hash"], meta["camera"], body)
     rid = uuid.uuid4().hex
     state = {
         "owner": owner, "scene_id": scene_id, "status": "queued", "tiles_total": len(plan.rects),
