@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from core.accel.structure import DEFAULT_KIND, accel_params
+from core.accel.structure import DEFAULT_KIND, resolve_params
 from core.errors import AdagridError, LimitError
 from core.scene.model import Camera
 from service.cache import structure_key
@@ -86,17 +86,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
         )
 
     kind = body.accel.kind or DEFAULT_KIND
-    try:
-        allowed = accel_params(kind)
-    except (ValueError, ModuleNotFoundError, AttributeError):
-        from core.accel.structure import BUILDERS
-
-        raise AdagridError(f"unknown accel kind {kind!r}: choose one of {', '.join(sorted(BUILDERS))}") from None
-    unknown = sorted(set(body.accel.params) - set(allowed))
-    if unknown:
-        accepted = ", ".join(f"{k}={v!r}" for k, v in allowed.items()) or "none"
-        raise AdagridError(f"accel {kind!r} takes no parameter {', '.join(unknown)}; it accepts: {accepted}")
-    params = {**allowed, **body.accel.params}
+    params = resolve_params(kind, body.accel.params)  # AdagridError -> 422 naming the parameter
 
     rects = tile_rects(w, h, body.tile_size)
     if len(rects) > settings.max_tiles:

@@ -69,7 +69,7 @@ class AccelCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     kind: str | None = Field(None, description="acceleration structure; default: the library's default kind")
-    params: dict[str, float | int | bool] = Field(default_factory=dict, description="build parameters of that kind, e.g. f, m, max_objects")
+    params: dict[str, bool | int | float | str] = Field(default_factory=dict, description="build parameters of that kind, e.g. f, m, max_objects")
 
 
 #: every sampling mode of core.render.options.RenderOptions (SAMPLING_MODES; a test keeps them equal)

@@ -38,34 +38,12 @@ from core.accel._grid_build import (
     EPS_COORD, MAX_CELLS, MAX_REFS_PER_ITEM, fit_refs, grid_resolution, pad_box, pad_epsilon, scene_shapes,
 )
 from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
+from core.accel.params import flag, number, whole
 from core.errors import AdagridError
 
 #: Default cap on the voxels of all grids together (the regular grid's cap on its one grid).
 DEFAULT_MAX_CELLS = MAX_CELLS
 
-#: Deviation from the paper (step 2): two boxes merge only if, besides Eq. 1
-#: and 2, the union keeps the denser box's primitive density within a factor
-#: f * f: max(c1 / A1, c2 / A2) * A < f^2 (c1 + c2) (``_merge.may_merge``).
-#: Eq. 1 already lets a union of two equally dense boxes dilute their density
-#: by up to f; the extra f is the density contrast allowed between the two
-#: boxes.  It keeps a dense cluster (a teapot) out of a big sparse box that
-#: contains it (a field quad of a stadium), which Eq. 1 alone merges (ratio
-#: ~1 < f) into one grid voxelized for the sparse box.  Measured on every
-#: scene of core.bench.paper_tables: factors 4 to 30 all give the same
-#: structures on the SPD scenes and space, and the stadium's N_IT drops from
-#: 680 to ~11; a factor f (2) is too strict where primitive sizes vary (a
-#: sphereflake's child sphere never joins its parent: N_IT 8.6 -> 12.7).
-#: False: the paper's Eq. 1 alone.
-MERGE_BY_DENSITY = True
-
-#: Deviation from the paper (step 7): in a crowded voxel, primitives whose box
-#: clipped to the voxel has more than BIG_ITEM times the voxel's half area
-#: (big triangles crossing it) stay listed in the voxel, and the subvoxel
-#: grid covers the remaining small, crowded primitives only, when more than
-#: max_objects of those remain; otherwise one big primitive would stretch the
-#: subvoxel box over the whole voxel.  0 (or less): the paper's rule, every
-#: primitive of the voxel goes into its subvoxel grid.
-BIG_ITEM = 0.25
 
 
 def build(
@@ -78,6 +56,8 @@ def build(
     orphans: bool = True,
     density: float = 1.0,
     max_cells: int = DEFAULT_MAX_CELLS,
+    merge_by_density: bool = True,
+    big_item: float = 0.25,
 ) -> tuple[Accel, dict]:
     """Build adaptive grids over ``scene``; returns (Accel of KIND_GRID, stats).
 
@@ -100,13 +80,38 @@ def build(
     - ``max_cells``: cap on the voxels of all grids together; subvoxel grids
       that would pass it are not made, local grids are coarsened to fit.
 
+    Two deviations from the paper, on by default (False / 0 give the paper's
+    rules alone):
+
+    - ``merge_by_density`` (step 2): two boxes merge only if, besides Eq. 1
+      and 2, the union keeps the denser box's primitive density within a
+      factor f * f: max(c1 / A1, c2 / A2) * A < f^2 (c1 + c2)
+      (``_merge.may_merge``).  Eq. 1 already lets a union of two equally
+      dense boxes dilute their density by up to f; the extra f is the density
+      contrast allowed between the two boxes.  It keeps a dense cluster (a
+      teapot) out of a big sparse box that contains it (a field quad of a
+      stadium), which Eq. 1 alone merges (ratio ~1 < f) into one grid
+      voxelized for the sparse box.  Measured on every scene of
+      core.bench.paper_tables: factors 4 to 30 all give the same structures
+      on the SPD scenes and space, and the stadium's N_IT drops from 680 to
+      ~11; a factor f (2) is too strict where primitive sizes vary (a
+      sphereflake's child sphere never joins its parent: N_IT 8.6 -> 12.7).
+    - ``big_item`` (step 7): in a crowded voxel, primitives whose box clipped
+      to the voxel has more than ``big_item`` times the voxel's half area (big
+      triangles crossing it) stay listed in the voxel, and the subvoxel grid
+      covers the remaining small, crowded primitives only, when more than
+      max_objects of those remain; otherwise one big primitive would stretch
+      the subvoxel box over the whole voxel.  0: the paper's rule, every
+      primitive of the voxel goes into its subvoxel grid.
+
     stats: build time per stage (``time_*_s``), the counts of each step, and
     ``peak_build_bytes`` (an estimate: the largest sum of the arrays alive at
     once during the build).
     """
-    f, m, max_objects, max_levels, density, max_cells = _check_params(
-        f, m, max_objects, max_levels, density, max_cells
-    )
+    p = check_params(f=f, m=m, max_objects=max_objects, max_levels=max_levels, orphans=orphans,
+                     density=density, max_cells=max_cells, merge_by_density=merge_by_density, big_item=big_item)
+    f, m, max_objects, max_levels, density, max_cells = (p[k] for k in (
+        "f", "m", "max_objects", "max_levels", "density", "max_cells"))
     stats: dict = {}
     clock = _Clock(stats)
     bounds = np.ascontiguousarray(scene.prim_bounds(), dtype=np.float64)
@@ -134,7 +139,7 @@ def build(
     clock.lap("time_start_boxes_s")
 
     # 2. Merging (Eq. 1, 2).
-    cbox, ccount, remap, passes = merge_boxes(sbox, scount, root, f, amax)
+    cbox, ccount, remap, passes = merge_boxes(sbox, scount, root, f, amax, by_density=p["merge_by_density"])
     cluster = remap[start_of]
     stats["merge_passes"] = passes
     stats["merged_boxes"] = len(cbox)
@@ -150,17 +155,17 @@ def build(
     cluster = relabel[cluster]  # -1: orphan
     cbox, ccount = cbox[keep], ccount[keep]
     root_prims = np.zeros(0, np.int64)
-    if n_orphans > 1 and orphans:
+    if n_orphans > 1 and p["orphans"]:
         orphan_box = _merge.box_union_by_label(np.zeros(n_orphans, np.int64), bounds[lonely], 1)
         cbox = np.concatenate([cbox, orphan_box])
         ccount = np.concatenate([ccount, [n_orphans]]).astype(np.int64)
         cluster[lonely] = len(cbox) - 1
-        cbox, ccount, remap, more = merge_boxes(cbox, ccount, root, f, amax)
+        cbox, ccount, remap, more = merge_boxes(cbox, ccount, root, f, amax, by_density=p["merge_by_density"])
         cluster = remap[cluster]
         stats["merge_passes"] += more
     else:
         root_prims = np.flatnonzero(lonely)
-    stats["orphanage"] = bool(n_orphans > 1 and orphans)
+    stats["orphanage"] = bool(n_orphans > 1 and p["orphans"])
     clock.lap("time_orphans_s")
 
     # 4. Hierarchy: Goldsmith & Salmon, collapsed by Eq. 3.
@@ -185,7 +190,7 @@ def build(
 
     # 5-7. Voxelize every grid, grow subvoxel grids, flatten.
     accel, sub_count = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
-                                max_objects, max_levels, density, max_cells)
+                                max_objects, max_levels, density, max_cells, p["big_item"])
     stats["subvoxel_grids"] = sub_count
     peak.note(sum(a.nbytes for a in accel) * 2)
     stats["peak_build_bytes"] = peak.value
@@ -197,25 +202,24 @@ def build(
 
 # -- parameters -----------------------------------------------------------------
 
-def _check_params(f, m, max_objects, max_levels, density, max_cells):
-    def number(name, value, ok, need):
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise AdagridError(f"adaptive grids: {name}={value!r} is not a number; give {need}") from None
-        if not np.isfinite(v) or not ok(v):
-            raise AdagridError(f"adaptive grids: {name}={value!r} is out of range; give {need}")
-        return v
-
-    f = number("f", f, lambda v: v > 0, "a merge factor f > 0 (Eq. 1; the paper uses 2)")
-    m = number("m", m, lambda v: 0 < v <= 1, "a size bound 0 < m <= 1 (Eq. 2, 3; the paper uses 0.1)")
-    max_objects = int(number("max_objects", max_objects, lambda v: v >= 0 and v == int(v),
-                             "a whole number of primitives >= 0 (the paper uses 12)"))
-    max_levels = int(number("max_levels", max_levels, lambda v: 0 <= v <= STACK // 4 and v == int(v),
-                            f"a whole number of subvoxel levels 0..{STACK // 4} (the paper uses 1)"))
-    density = number("density", density, lambda v: 0 < v <= 1000, "a voxel density 0 < lambda <= 1000 (Eq. 5)")
-    max_cells = int(number("max_cells", max_cells, lambda v: v >= 1 and v == int(v), "a whole number of voxels >= 1"))
-    return f, m, max_objects, max_levels, density, max_cells
+def check_params(*, f=2.0, m=0.1, max_objects=12, max_levels=1, orphans=True, density=1.0,
+                 max_cells=DEFAULT_MAX_CELLS, merge_by_density=True, big_item=0.25) -> dict:
+    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
+    k = "adaptive grids"
+    return {
+        "f": number(k, "f", f, lambda v: v > 0, "a merge factor f > 0 (Eq. 1; the paper uses 2)"),
+        "m": number(k, "m", m, lambda v: 0 < v <= 1, "a size bound 0 < m <= 1 (Eq. 2, 3; the paper uses 0.1)"),
+        "max_objects": whole(k, "max_objects", max_objects, 0, 1 << 20,
+                             "a whole number of primitives (the paper uses 12)"),
+        "max_levels": whole(k, "max_levels", max_levels, 0, STACK // 4,
+                            "a whole number of subvoxel levels (the paper uses 1)"),
+        "orphans": flag(k, "orphans", orphans),
+        "density": number(k, "density", density, lambda v: 0 < v <= 1000, "a voxel density 0 < lambda <= 1000 (Eq. 5)"),
+        "max_cells": whole(k, "max_cells", max_cells, 1, 1 << 31, "a whole number of voxels"),
+        "merge_by_density": flag(k, "merge_by_density", merge_by_density),
+        "big_item": number(k, "big_item", big_item, lambda v: 0 <= v <= 1,
+                           "a fraction 0 <= big_item <= 1 of a voxel's half area (0: the paper's rule)"),
+    }
 
 
 class _Clock:
@@ -272,10 +276,10 @@ def _start_boxes(scene, bounds, amax) -> np.ndarray:
 
 # -- step 2 ----------------------------------------------------------------------
 
-def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_density=None):
+def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_density=True):
     """Merge boxes by Eq. 1 (A / (A1 + A2) < f) and Eq. 2 (A < amax) until a
     pass over every box's ``radius`` Morton-order neighbours merges nothing.
-    ``by_density`` (default MERGE_BY_DENSITY) adds Eq. 1 on primitive
+    ``by_density`` (build's ``merge_by_density``) adds Eq. 1 on primitive
     densities with the factor f^2 (``_merge.may_merge``).
 
     box float64 (k, 6), count int64 (k,): boxes and their primitive counts.
@@ -286,7 +290,7 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
     root = np.ascontiguousarray(root, dtype=np.float64)
     remap = np.arange(len(box), dtype=np.int64)
     area = _merge.half_areas(box)
-    dens = float(f) ** 2 if (MERGE_BY_DENSITY if by_density is None else by_density) else 0.0
+    dens = float(f) ** 2 if by_density else 0.0
     passes = 0
     while len(box) > 1:
         order = np.argsort(_merge.morton_codes(box, root), kind="stable").astype(np.int64)
@@ -301,7 +305,8 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
 
 # -- steps 5-7 -------------------------------------------------------------------
 
-def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_levels, density, max_cells):
+def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_levels, density, max_cells,
+             big_item):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
     and their subvoxel grids into one Accel.  shapes: the scene's (tri, sph,
@@ -342,7 +347,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
                                 MAX_REFS_PER_ITEM * max(len(icode), 1)), np.int64)
         gb, gr, gl, cnt, its = _ag.voxelize_family(
             boxes[g], res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,
-            density, left, n_local + n_sub, float(BIG_ITEM),
+            density, left, n_local + n_sub, float(big_item),
         )
         nc0 = int(np.prod(gr[0]))
         ni0 = int(cnt[:nc0].sum())

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.accel._bvh_kernels import build_kernel
+from core.accel._bvh_kernels import MAX_LEAF, build_kernel
 from core.accel.layout import KIND_BVH, STACK, Accel, make_accel
-from core.errors import AdagridError
+from core.accel.params import number, whole
 
 #: Box padding, relative to the scene's largest coordinate.  Primitive boxes
 #: are rounded (a sphere's centre - radius may land an ulp inside the surface);
@@ -41,10 +41,8 @@ def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 
     stats: nodes, leaves, max_depth, max_leaf, mean_leaf, sah_cost (the tree's
     expected cost per ray under the SAH's own model), memory_bytes.
     """
-    leaf_size = _positive_int("leaf_size", leaf_size, 1)
-    bins = _positive_int("bins", bins, 2)
-    if not (np.isfinite(traversal_cost) and traversal_cost >= 0):
-        raise AdagridError(f"bvh: traversal_cost must be a finite number >= 0, got {traversal_cost!r}")
+    p = check_params(leaf_size=leaf_size, bins=bins, traversal_cost=traversal_cost)
+    leaf_size, bins, traversal_cost = p["leaf_size"], p["bins"], p["traversal_cost"]
     bounds = np.ascontiguousarray(scene.prim_bounds(), dtype=np.float64)
     node_box, node_info, node_prims, max_depth = build_kernel(
         bounds, leaf_size, bins, float(traversal_cost), STACK - 1
@@ -130,7 +128,16 @@ def check_bvh(accel: Accel, prim_bounds: np.ndarray) -> None:
     assert node_depths(accel).max() < STACK, "deeper than the traversal stack"
 
 
-def _positive_int(name: str, value, least: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-        raise AdagridError(f"bvh: {name} must be an integer >= {least}, got {value!r}")
-    return int(value)
+#: Most SAH buckets: past a few dozen the split found no longer improves, and
+#: the binning pass costs bins x nodes (2e6 took a minute).
+MAX_BINS = 1024
+
+
+def check_params(*, leaf_size=4, bins=16, traversal_cost=0.5) -> dict:
+    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
+    return {
+        "leaf_size": whole("bvh", "leaf_size", leaf_size, 1, MAX_LEAF, "primitives per leaf"),
+        "bins": whole("bvh", "bins", bins, 2, MAX_BINS, "SAH buckets"),
+        "traversal_cost": number("bvh", "traversal_cost", traversal_cost, lambda v: 0 <= v <= 1e6,
+                                 "a node visit's cost 0 <= traversal_cost <= 1e6, in primitive tests"),
+    }

@@ -18,7 +18,10 @@ KINDS = ("adaptive", "regular")
 OPTIONS = {
     "f": "f", "m": "m", "max_objects": "max_objects", "max_levels": "max_levels",
     "density": "density", "orphans": "orphans", "resolution": "resolution",
+    "merge_by_density": "merge_by_density", "big_item": "big_item",
 }
+#: Flags that are not "--" + the option with dashes.
+FLAGS = {"orphans": "--no-orphans", "merge_by_density": "--paper-merge"}
 
 
 def register(subparsers) -> None:
@@ -37,6 +40,11 @@ def register(subparsers) -> None:
                    help="subvoxel grid levels (adaptive; default 1)")
     p.add_argument("--no-orphans", action="store_false", default=None, dest="orphans",
                    help="list orphans in the root grid instead of an orphanage box (adaptive)")
+    p.add_argument("--paper-merge", action="store_false", default=None, dest="merge_by_density",
+                   help="merge boxes by the paper's Eq. 1 alone, without the density bound (adaptive)")
+    p.add_argument("--big-item", type=float, default=None, dest="big_item",
+                   help="primitives over this fraction of a crowded voxel's half area stay in it; "
+                        "0 = the paper's rule (adaptive; default 0.25)")
     p.add_argument("--density", type=float, default=None, help="voxels per item, lambda of Eq. 5 (default 1)")
     p.add_argument("--resolution", choices=("cubic", "axis"), default=None,
                    help="regular grid: n^(1/3) per axis (cubic, default) or Eq. 5 per axis")
@@ -52,7 +60,7 @@ def _build(args) -> int:
     takes = accel_params(args.accel)
     wrong = sorted(k for k in given if k not in takes)
     if wrong:
-        flags = ", ".join("--" + k.replace("_", "-") if k != "orphans" else "--no-orphans" for k in wrong)
+        flags = ", ".join(FLAGS.get(k, "--" + k.replace("_", "-")) for k in wrong)
         raise AdagridError(f"--accel {args.accel} takes no {flags}; drop it or choose "
                            f"--accel {'adaptive' if args.accel != 'adaptive' else 'regular'}")
     t0 = time.perf_counter()

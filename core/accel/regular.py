@@ -13,8 +13,6 @@ is coarsened.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from core.accel._grid_build import (
@@ -29,9 +27,23 @@ from core.accel._grid_build import (
     scene_shapes,
 )
 from core.accel.layout import KIND_GRID, make_accel
+from core.accel.params import number, whole
 from core.errors import AdagridError
 
 RESOLUTIONS = ("cubic", "axis")
+
+
+def check_params(*, resolution="cubic", density=1.0, max_cells=MAX_CELLS) -> dict:
+    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
+    k = "regular grid"
+    if resolution not in RESOLUTIONS:
+        raise AdagridError(f"{k}: resolution={resolution!r} is not one of {', '.join(RESOLUTIONS)}")
+    return {
+        "resolution": resolution,
+        "density": number(k, "density", density, lambda v: 0 < v <= 1000,
+                          "a voxel density 0 < density <= 1000 (voxels per primitive, Eq. 5)"),
+        "max_cells": whole(k, "max_cells", max_cells, 1, 1 << 31, "a whole number of voxels"),
+    }
 
 
 def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS) -> tuple:
@@ -39,12 +51,8 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
 
     stats: ``resolution`` [rx, ry, rz], ``voxels``, ``nonempty_voxels``,
     ``references`` (item list length), ``memory_bytes``."""
-    if resolution not in RESOLUTIONS:
-        raise AdagridError(f"regular grid: resolution={resolution!r} is not one of {', '.join(RESOLUTIONS)}")
-    if not (isinstance(density, (int, float)) and math.isfinite(density) and density > 0):
-        raise AdagridError(f"regular grid: density={density!r} must be a finite number > 0 (voxels per primitive)")
-    if not (isinstance(max_cells, (int, np.integer)) and max_cells >= 1):
-        raise AdagridError(f"regular grid: max_cells={max_cells!r} must be an integer >= 1")
+    p = check_params(resolution=resolution, density=density, max_cells=max_cells)
+    resolution, density, max_cells = p["resolution"], p["density"], p["max_cells"]
     n = scene.n_prims
     box = pad_box(scene.bounds())
     if resolution == "cubic":

@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass, field
 
 from core.accel.layout import Accel
+from core.errors import AdagridError
 
 #: name -> "module:function".  A builder takes (scene, *, params...) with the
 #: paper's defaults as keyword defaults and returns (Accel, build_stats dict).
@@ -36,16 +37,21 @@ class Structure:
         return int(sum(a.nbytes for a in self.accel))
 
 
-def builder(kind: str):
-    """The build function registered for ``kind``; ValueError naming the choices."""
+def _module(kind: str):
     try:
         target = BUILDERS[kind]
-    except KeyError:
-        raise ValueError(
+    except (KeyError, TypeError):
+        raise AdagridError(
             f"unknown accel kind {kind!r}: choose one of {', '.join(sorted(BUILDERS))}"
         ) from None
     module, func = target.split(":")
-    return getattr(importlib.import_module(module), func)
+    return importlib.import_module(module), func
+
+
+def builder(kind: str):
+    """The build function registered for ``kind``; AdagridError naming the choices."""
+    module, func = _module(kind)
+    return getattr(module, func)
 
 
 def accel_params(kind: str) -> dict:
@@ -58,21 +64,33 @@ def accel_params(kind: str) -> dict:
     }
 
 
-def build_accel(scene, kind: str = DEFAULT_KIND, **params) -> Structure:
-    """Build the structure ``kind`` over ``scene``.
-
-    Unknown kinds and parameters the kind does not take are rejected with a
-    message that lists what is accepted.
-    """
-    build = builder(kind)
+def resolve_params(kind: str, params: dict | None = None) -> dict:
+    """Every build parameter of ``kind``: ``params`` checked and normalised,
+    defaults filled in.  The one place build parameters are validated: an
+    unknown kind, a parameter the kind does not take, or a value out of range
+    raises AdagridError naming it and what is accepted (each builder module's
+    ``check_params``, core.accel.params).  ``build_accel`` runs it, and so
+    does the service when a render is requested."""
     allowed = accel_params(kind)
+    params = dict(params or {})
     unknown = sorted(set(params) - set(allowed))
     if unknown:
         accepted = ", ".join(f"{k}={v!r}" for k, v in allowed.items()) or "none"
-        raise ValueError(f"accel {kind!r} takes no parameter {', '.join(unknown)}; it accepts: {accepted}")
+        raise AdagridError(f"accel {kind!r} takes no parameter {', '.join(unknown)}; it accepts: {accepted}")
     full = {**allowed, **params}
+    check = getattr(_module(kind)[0], "check_params", None)
+    return check(**full) if check is not None else full
+
+
+def build_accel(scene, kind: str = DEFAULT_KIND, **params) -> Structure:
+    """Build the structure ``kind`` over ``scene``.
+
+    Unknown kinds, parameters the kind does not take and values out of range
+    are rejected (``resolve_params``) with a message that says what is accepted.
+    """
+    full = resolve_params(kind, params)
     t0 = time.perf_counter()
-    accel, stats = build(scene, **full)
+    accel, stats = builder(kind)(scene, **full)
     stats = dict(stats)
     stats.setdefault("build_s", time.perf_counter() - t0)
     return Structure(kind, full, accel, scene.content_hash(), scene.n_prims, stats)

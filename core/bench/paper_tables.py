@@ -8,7 +8,7 @@
   view, SPD shading, depth 5), nonuniformity of voxel occupancy, and gain
   factors (ray tracing alone and with preprocessing), all in one run.
   A second adaptive column uses max_levels=2 (two subvoxel levels), a third
-  the paper's construction rules exactly (``paper_rules``: Eq. 1 alone in
+  the paper's construction rules exactly (``PAPER_RULES``: Eq. 1 alone in
   merging, every primitive of a crowded voxel into its subvoxel grid), so the
   effect of core.accel.adaptive's two documented deviations is measured in
   the same run.  "eye gain" times the nearest hits of the eye rays alone
@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from contextlib import contextmanager
 import math
 import statistics
 import sys
@@ -86,19 +85,9 @@ def trace(scene, structure, size: int, repeats: int):
     return median_time(lambda: render_image(scene, structure, camera, opts)[1], repeats)
 
 
-@contextmanager
-def paper_rules():
-    """Build adaptive grids by the paper's rules alone while inside: no density
-    form of Eq. 1 (adaptive.MERGE_BY_DENSITY), no big primitives kept in
-    crowded voxels (adaptive.BIG_ITEM)."""
-    from core.accel import adaptive
-
-    old = adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM
-    adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM = False, 0.0
-    try:
-        yield
-    finally:
-        adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM = old
+#: Adaptive-grid parameters of the paper's rules alone: no density form of
+#: Eq. 1, no big primitives kept in crowded voxels (core.accel.adaptive.build).
+PAPER_RULES = {"merge_by_density": False, "big_item": 0.0}
 
 
 def eye_trace(scene, structure, size: int, repeats: int) -> float:
@@ -135,8 +124,7 @@ def table3(size: int, repeats: int) -> list[dict]:
         reg = row(scene, "regular", {"resolution": "cubic"}, size, repeats)
         ada = row(scene, "adaptive", {}, size, repeats)
         deep = row(scene, "adaptive", {"max_levels": 2}, size, repeats)
-        with paper_rules():
-            paper = row(scene, "adaptive", {}, size, repeats)
+        paper = row(scene, "adaptive", PAPER_RULES, size, repeats)
         out.append({
             "scene": label, "prims": scene.n_prims, "regular": reg, "adaptive": ada, "adaptive_l2": deep,
             "adaptive_paper": paper, "rt_gain_paper": reg["rt_s"] / paper["rt_s"],

@@ -83,10 +83,12 @@ from core._jit import INLINE, JIT, KERNEL, PJIT
 from core.accel._prims import surface
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS
+from core.render.camera import F_EYE, F_FWD, F_HITHER, F_RIGHT, F_STEP, F_UP
 from core.render.stats import (
     NRAYS, R_EYE, R_EYE_HITS, R_REFL, R_REFL_HITS, R_REFR,
     R_REFR_HITS, R_SHADOW, R_SHADOW_BLOCKED,
 )
+from core.scene.model import MAT_B, MAT_G, MAT_IOR, MAT_KD, MAT_KS, MAT_R, MAT_SHINE, MAT_T
 
 # Offsets (Waechter & Binder): float32 uses 256 ULPs, 1/32 and 1/65536; in
 # float64 the intersection error is ~2^29 times smaller, so 2^20 ULPs (2^-32
@@ -107,12 +109,6 @@ KIND_REFR = 2
 # Stack entry columns.
 S_OX, S_OY, S_OZ, S_DX, S_DY, S_DZ, S_WR, S_WG, S_WB, S_DEPTH, S_KIND, S_TMIN = range(12)
 S_LEN = 12
-
-# Camera frame slots (core.render.camera).
-F_EYE, F_FWD, F_RIGHT, F_UP, F_STEP, F_HITHER = 0, 3, 6, 9, 12, 13
-
-# Material columns (core.scene.model).
-M_R, M_G, M_B, M_KD, M_KS, M_SHINE, M_T, M_IOR = range(8)
 
 
 @njit(**INLINE)
@@ -227,13 +223,13 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
         pez = abs(roz) + abs(t * rdz)
         ngx, ngy, ngz, nsx, nsy, nsz = surface(geom, p, rox, roy, roz, rdx, rdy, rdz, t)
         m = prim_mat[p]
-        kd = mats[m, M_KD]
-        ks = mats[m, M_KS]
-        shine = mats[m, M_SHINE]
-        tr = mats[m, M_T]
-        cr = mats[m, M_R]
-        cg = mats[m, M_G]
-        cb = mats[m, M_B]
+        kd = mats[m, MAT_KD]
+        ks = mats[m, MAT_KS]
+        shine = mats[m, MAT_SHINE]
+        tr = mats[m, MAT_T]
+        cr = mats[m, MAT_R]
+        cg = mats[m, MAT_G]
+        cb = mats[m, MAT_B]
         # Both normals to the side the ray arrives from (geometric decides).
         entering = ngx * rdx + ngy * rdy + ngz * rdz < 0.0
         if not entering:
@@ -303,7 +299,7 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
             continue
         refl_w = ks
         if tr > 0.0:
-            ior = mats[m, M_IOR]
+            ior = mats[m, MAT_IOR]
             if ior <= 0.0:
                 ior = 1.0
             eta = 1.0 / ior if entering else ior

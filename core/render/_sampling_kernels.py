@@ -20,7 +20,8 @@ from numba import njit, prange
 from core._jit import JIT, KERNEL, PJIT
 from core.accel._traverse import closest_hit, new_scratch
 from core.accel.layout import NSTATS
-from core.render._kernels import F_EYE, eye_ray
+from core.render._kernels import eye_ray
+from core.render.camera import F_EYE
 from core.render.stats import NRAYS, R_EYE, R_EYE_HITS
 
 

@@ -390,16 +390,9 @@ def test_big_primitives_stay_in_the_voxel_and_the_subvoxel_grid_fits_the_crowd()
 
 def traced_tests(scene, o, d, by_density, big_item, **params):
     """Primitive tests of rays (o, d) through adaptive grids built with the
-    given deviations (adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM), after
-    checking the structure and exactness."""
-    import core.accel.adaptive as adaptive
-
-    old = adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM
-    adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM = by_density, big_item
-    try:
-        s = build_accel(scene, "adaptive", **params)
-    finally:
-        adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM = old
+    given deviations (build's merge_by_density and big_item), after checking
+    the structure and exactness."""
+    s = build_accel(scene, "adaptive", merge_by_density=by_density, big_item=big_item, **params)
     check_structure(s.accel, scene)
     assert_exact(scene, s, o, d)
     c = np.zeros(8, np.int64)

@@ -3,21 +3,19 @@ Table 3 report computed from given numbers."""
 
 from __future__ import annotations
 
-import pytest
-
-from core.accel import adaptive
 from core.bench import paper_tables
 from core.scene.generators import generate
 
 
-def test_paper_rules_switch_the_deviations_off_and_restore_them():
-    before = adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM
-    assert before[0] and before[1] > 0  # the documented defaults
-    with pytest.raises(RuntimeError):
-        with paper_tables.paper_rules():
-            assert (adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM) == (False, 0.0)
-            raise RuntimeError("restored even on an error")
-    assert (adaptive.MERGE_BY_DENSITY, adaptive.BIG_ITEM) == before
+def test_the_deviations_are_build_parameters_on_by_default_and_in_the_cache_key():
+    from core.accel.structure import accel_params
+    from service.cache import structure_key
+
+    defaults = accel_params("adaptive")
+    assert defaults["merge_by_density"] is True and defaults["big_item"] > 0  # the documented defaults
+    paper = {**defaults, **paper_tables.PAPER_RULES}
+    assert (paper["merge_by_density"], paper["big_item"]) == (False, 0.0)
+    assert structure_key("s", "adaptive", paper) != structure_key("s", "adaptive", defaults)
 
 
 def test_paper_rules_swallow_the_stadium_teapot_and_ours_do_not():
@@ -26,8 +24,7 @@ def test_paper_rules_swallow_the_stadium_teapot_and_ours_do_not():
     # test many more primitives per ray.
     scene = generate("stadium", 3)
     ours = paper_tables.row(scene, "adaptive", {}, 24, 1)
-    with paper_tables.paper_rules():
-        paper = paper_tables.row(scene, "adaptive", {}, 24, 1)
+    paper = paper_tables.row(scene, "adaptive", paper_tables.PAPER_RULES, 24, 1)
     for r in (ours, paper):
         assert r["prims"] == scene.n_prims and r["rays"] > 24 * 24 and r["pre_s"] > 0 and r["rt_s"] > 0 and r["eye_s"] > 0
     assert ours["N_IT"] < 0.2 * paper["N_IT"]

@@ -42,6 +42,20 @@ def test_build_regular_and_option_errors(tmp_path, capsys):
     assert main(["build", str(path), "--m", "7"]) == 2
     assert "0 < m <= 1" in capsys.readouterr().err
     assert main(["build", str(tmp_path / "missing.nff")]) == 2
+    assert main(["build", str(path), "--accel", "regular", "--paper-merge"]) == 2
+    assert "--paper-merge" in capsys.readouterr().err
+    assert main(["build", str(path), "--big-item", "2"]) == 2
+    assert "big_item" in capsys.readouterr().err
+
+
+def test_build_takes_the_paper_rules_as_parameters(tmp_path, capsys):
+    """--paper-merge and --big-item 0 are the paper's construction rules; they
+    are build parameters, reported with the others."""
+    path = _scene_file(tmp_path)
+    out = tmp_path / "paper.json"
+    assert main(["build", str(path), "--paper-merge", "--big-item", "0", "--stats", str(out)]) == 0
+    params = json.loads(out.read_text())["params"]
+    assert params["merge_by_density"] is False and params["big_item"] == 0.0
 
 
 def test_occupancy_moments_match_the_definitions():

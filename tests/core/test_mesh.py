@@ -3,6 +3,7 @@ trimesh, the default camera, and errors that name the file."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import warnings
 
@@ -193,4 +194,8 @@ def test_mesh_exported_to_nff_reads_back_as_the_same_scene(tmp_path):
     buf = io.StringIO()
     write_nff(a, buf)
     b = read_nff(buf.getvalue())
-    assert b.content_hash() == a.content_hash()
+    # NFF has no groups: the same scene but for the OBJ's modeler hierarchy,
+    # which the adaptive build reads, so the hash tells them apart.
+    assert a.node_names and b.content_hash() != a.content_hash()
+    ungrouped = dataclasses.replace(a, node_names=(), prim_node=None, _cache={})
+    assert b.content_hash() == ungrouped.content_hash()

@@ -257,6 +257,15 @@ def test_closing_the_app_mid_render_lets_its_render_thread_end():
     ({"sampling": "center", "options": {"sampling": "corners"}}, "twice"),
     ({"options": {"max_depth": 0}}, "max_depth"),
     ({"camera": {"from": [0, 0, 0.5]}}, "zero length"),  # eye at the look-at point
+    # build parameters: checked when the render is asked for (core.accel.structure.resolve_params)
+    ({"accel": {"kind": "adaptive", "params": {"f": -1}}}, "f=-1"),
+    ({"accel": {"kind": "adaptive", "params": {"m": 0}}}, "m=0"),
+    ({"accel": {"kind": "adaptive", "params": {"max_cells": 0}}}, "max_cells"),
+    ({"accel": {"kind": "adaptive", "params": {"big_item": 2}}}, "big_item"),
+    ({"accel": {"kind": "adaptive", "params": {"merge_by_density": "yes"}}}, "merge_by_density"),
+    ({"accel": {"kind": "bvh", "params": {"leaf_size": 0}}}, "leaf_size"),
+    ({"accel": {"kind": "bvh", "params": {"bins": 1_000_000_000}}}, "bins"),
+    ({"accel": {"kind": "regular", "params": {"resolution": "octal"}}}, "resolution"),
 ])
 def test_bad_render_requests_are_422_saying_what_to_change(client, body, needle):
     sid = upload(client).json()["scene_id"]

@@ -15,16 +15,15 @@ from fastapi.testclient import TestClient
 from service.main import create_app
 from service.settings import Settings
 from tests.service.conftest import SCENE
-from tests.worker.conftest import REDIS_URL, _redis_or_skip
+from tests.worker.conftest import REDIS_URL, RUN_PREFIX, RUN_TAG, _redis_or_skip, drop_keys
 
-PREFIX = "adagrid-wd:"
+PREFIX = f"{RUN_PREFIX}wd:"
 
 
 @pytest.fixture
 def setup():
     redis = _redis_or_skip()
-    redis.flushdb()
-    settings = Settings(redis_url=REDIS_URL, queue=f"wd-{uuid.uuid4().hex[:6]}", key_prefix=PREFIX,
+    settings = Settings(redis_url=REDIS_URL, queue=f"wd-{RUN_TAG}-{uuid.uuid4().hex[:6]}", key_prefix=PREFIX,
                         lease_s=1.0, watchdog_interval_s=0.05, max_attempts=2, slots_per_render=3)
     app = create_app(settings)  # no lifespan: the watchdog thread is not started, scan() is called by hand
     client = TestClient(app, raise_server_exceptions=False)
@@ -34,7 +33,7 @@ def setup():
     rid = resp.json()["render_id"]
     keys = json.loads(redis.get(f"{PREFIX}render:{rid}:spec"))["keys"]
     yield redis, app.state.executor, client, rid, keys
-    redis.flushdb()
+    drop_keys(redis, f"{PREFIX}*", f"rq:*{settings.queue}*")
 
 
 def _slots(executor, rid) -> int:

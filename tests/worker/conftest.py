@@ -1,8 +1,10 @@
 """Real Redis and real ``adagrid worker`` processes for the integration tests.
 
-Redis is the server on 127.0.0.1:6379; the tests use database 13 only and
-flush only it.  Without a server they skip, unless ADAGRID_REQUIRE_REDIS=1
-(CI), where they fail."""
+Redis is the server at ADAGRID_TEST_REDIS_URL (default database 13 of
+127.0.0.1:6379).  Two suites may share it: every key a test writes starts
+with this run's RUN_PREFIX (or names a queue made for this run), and only
+those keys are deleted afterwards, never a whole database.  Without a server
+the tests skip, unless ADAGRID_REQUIRE_REDIS=1 (CI), where they fail."""
 
 from __future__ import annotations
 
@@ -15,7 +17,10 @@ import uuid
 
 import pytest
 
-REDIS_URL = "redis://127.0.0.1:6379/13"
+REDIS_URL = os.environ.get("ADAGRID_TEST_REDIS_URL", "redis://127.0.0.1:6379/13")
+#: Prefix of every key this test run writes (service key_prefix, test keys, queue names).
+RUN_TAG = uuid.uuid4().hex[:10]
+RUN_PREFIX = f"adagrid-test-{RUN_TAG}:"
 WORKER_START_S = 180  #: kernels may compile from cold on a fresh checkout
 HEARTBEAT_S = 0.25  #: the test workers' heartbeat (the tests' Settings.worker_fresh_s is a few of them)
 
@@ -36,24 +41,43 @@ def _redis_or_skip():
     return r
 
 
+def drop_keys(redis, *patterns: str) -> None:
+    """Delete the keys matching ``patterns`` (glob), e.g. this run's
+    ``RUN_PREFIX + "*"``; nobody else's."""
+    for pattern in patterns:
+        batch = []
+        for key in redis.scan_iter(match=pattern, count=1000):
+            batch.append(key)
+            if len(batch) >= 1000:
+                redis.delete(*batch)
+                batch.clear()
+        if batch:
+            redis.delete(*batch)
+
+
 @pytest.fixture(scope="module")
 def redis_db():
     r = _redis_or_skip()
-    r.flushdb()
     yield r
-    r.flushdb()
+    drop_keys(r, f"{RUN_PREFIX}*", f"rq:*{RUN_TAG}*")
 
 
 class Workers:
-    """``adagrid worker`` subprocesses on one queue."""
+    """``adagrid worker`` subprocesses on one queue.  Tests call them by short
+    names ("w1"); their RQ names (``name(short)``) carry this run's tag, as
+    worker names are global to a Redis server."""
 
     def __init__(self, redis, queue: str):
         self.redis, self.queue = redis, queue
         self.procs: dict[str, subprocess.Popen] = {}
 
+    @staticmethod
+    def name(short: str) -> str:
+        return f"{short}-{RUN_TAG}"
+
     def start(self, name: str, heartbeat_s: float = HEARTBEAT_S) -> None:
-        cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", self.queue, "--name", name,
-               "--heartbeat", str(heartbeat_s)]
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", self.queue,
+               "--name", self.name(name), "--heartbeat", str(heartbeat_s)]
         log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
 
@@ -62,7 +86,7 @@ class Workers:
 
         q = Queue(self.queue, connection=self.redis)
         deadline = time.monotonic() + WORKER_START_S
-        while {w.name for w in Worker.all(queue=q)} < set(names):
+        while {w.name for w in Worker.all(queue=q)} < {self.name(n) for n in names}:
             for name in names:
                 if self.procs[name].poll() is not None:
                     raise AssertionError(f"worker {name} exited with {self.procs[name].returncode}")
@@ -88,7 +112,7 @@ class Workers:
 
 @pytest.fixture(scope="module")
 def workers(redis_db):
-    w = Workers(redis_db, f"test-{uuid.uuid4().hex[:8]}")
+    w = Workers(redis_db, f"test-{RUN_TAG}-{uuid.uuid4().hex[:8]}")
     w.start("w1")
     w.start("w2")
     try:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from service.store import RedisStore
-from tests.worker.conftest import _redis_or_skip
+from tests.worker.conftest import RUN_PREFIX, _redis_or_skip, drop_keys
 from worker.tasks import BATCH_LUA, MAX_BATCH, STATE, _batch, batch_size
 
 RID = "r1"
@@ -21,14 +21,13 @@ TILES = 5
 @pytest.fixture
 def env():
     redis = _redis_or_skip()
-    redis.flushdb()
-    keys = RedisStore(redis, "adagrid-batch:", 60).render_keys(RID)
+    keys = RedisStore(redis, f"{RUN_PREFIX}batch:", 60).render_keys(RID)
     redis.hset(keys["state"], mapping={"status": "queued", "tiles_total": TILES})
     redis.rpush(keys["todo"], *range(TILES))
     spec = {"keys": keys, "lease_s": 5.0, "result_ttl_s": 60, "tiles": TILES}
     yield redis, spec, keys, redis.register_script(BATCH_LUA)
     STATE.leases.release_prefix(keys["lease"])
-    redis.flushdb()
+    drop_keys(redis, f"{RUN_PREFIX}batch:*")
 
 
 def result(index: int, trace_s: float = 0.25):

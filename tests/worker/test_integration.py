@@ -21,10 +21,11 @@ from service.cache import structure_key
 from service.main import create_app
 from service.settings import Settings
 from tests.service.conftest import OTHER_SCENE, SCENE, wait_done
-from tests.worker.conftest import REDIS_URL
+from tests.worker.conftest import REDIS_URL, RUN_PREFIX, Workers
 
 KEY_A, KEY_B = {"X-API-Key": "alpha"}, {"X-API-Key": "beta"}
-PREFIX = "adagrid-test:"
+PREFIX = f"{RUN_PREFIX}it:"
+W1, W2, W3 = (Workers.name(n) for n in ("w1", "w2", "w3"))
 FRESH_S = 2.0  #: Settings.worker_fresh_s of these tests: eight heartbeats of the test workers
 
 
@@ -60,7 +61,7 @@ def test_health_sees_redis_and_both_workers(client):
     body = client.get("/v1/health").json()
     assert body["status"] == "ok" and body["mode"] == "redis"
     assert body["redis"]["reachable"] and body["workers"]["count"] >= 2
-    assert {"w1", "w2"} <= set(body["workers"]["names"]) and body["workers"]["stale"] == []
+    assert {W1, W2} <= set(body["workers"]["names"]) and body["workers"]["stale"] == []
 
 
 def test_health_stops_counting_a_sigkilled_worker_within_the_fresh_bound(client, workers, redis_db):
@@ -68,15 +69,15 @@ def test_health_stops_counting_a_sigkilled_worker_within_the_fresh_bound(client,
     workers.wait_ready(["w3"])
     time.sleep(FRESH_S + 0.5)  # longer than the bound: only heartbeats keep it counted
     body = client.get("/v1/health").json()["workers"]
-    assert "w3" in body["names"], body
+    assert W3 in body["names"], body
     workers.kill("w3")
     killed = time.monotonic()
-    while "w3" in (body := client.get("/v1/health").json()["workers"])["names"]:
+    while W3 in (body := client.get("/v1/health").json()["workers"])["names"]:
         assert time.monotonic() - killed < FRESH_S + 2.0, body  # RQ alone: worker_ttl + 60 = 480 s
         time.sleep(0.05)
     # RQ still lists it (its registry entry lives for worker_ttl + 60 s): stale, not alive.
-    assert "w3" in body["stale"] and redis_db.exists("rq:worker:w3"), body
-    assert {"w1", "w2"} <= set(body["names"]), body
+    assert W3 in body["stale"] and redis_db.exists(f"rq:worker:{W3}"), body
+    assert {W1, W2} <= set(body["names"]), body
 
 
 def test_two_views_second_hits_the_cache_two_workers_share(client):
@@ -85,7 +86,7 @@ def test_two_views_second_hits_the_cache_two_workers_share(client):
     assert first["status"] == "done", first
     assert first["cache_hit"] is False and first["timings"]["build_s"] > 0
     assert first["tiles_done"] == first["tiles_total"] == 20  # 40 x 30 in 8-pixel tiles
-    assert set(first["workers"]) == {"w1", "w2"} and sum(first["workers"].values()) == 20
+    assert set(first["workers"]) == {W1, W2} and sum(first["workers"].values()) == 20
     png = client.get(f"/v1/renders/{first['render_id']}/image.png", headers=KEY_A).content
     assert png == reference(SCENE, "regular")
 
@@ -151,7 +152,7 @@ def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, wor
             time.sleep(0.002)
             continue
         for key in redis_db.scan_iter(f"{lease}*"):
-            if redis_db.get(key) == b"w1" and not key.endswith(b"stitch"):
+            if redis_db.get(key) == W1.encode() and not key.endswith(b"stitch"):
                 workers.kill("w1")
                 victim = key.decode().rsplit(":", 1)[1]
                 break

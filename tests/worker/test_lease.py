@@ -1,4 +1,4 @@
-"""Leases and the worker heartbeat against real Redis (database 13): a held
+"""Leases and the worker heartbeat against real Redis (tests.worker.conftest): a held
 lease is renewed by the keeper's thread until released; the heartbeat
 refreshes an RQ worker's ``last_heartbeat`` and never creates or revives the hash."""
 
@@ -9,34 +9,55 @@ from types import SimpleNamespace
 
 from rq.utils import utcparse
 
-from tests.worker.conftest import _redis_or_skip
+from tests.worker.conftest import RUN_PREFIX, RUN_TAG, _redis_or_skip, drop_keys
 from worker.lease import Heartbeat, LeaseKeeper
+
+
+LEASE_S = 3.0  #: long enough that a loaded machine's scheduling delays (~1 s) do not lapse a lease
+
+
+def _wait(predicate, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 def test_a_lease_taken_without_a_hold_block_is_renewed_until_released():
     """The tracing slot takes its tiles' leases with hold_forever only: that
     alone must start the renewals, or a tile traced longer than lease_s would
-    be re-run while its worker lives."""
+    be re-run while its worker lives.  Renewals are seen as the key's TTL
+    going back up; no fixed sleep decides the outcome."""
     redis = _redis_or_skip()
-    redis.flushdb()
+    a, b = f"{RUN_PREFIX}lease:a", f"{RUN_PREFIX}lease:b"
     keeper = LeaseKeeper()
-    redis.set("t:lease:a", "w", px=600)
-    redis.set("t:lease:b", "w", px=600)
-    keeper.hold_forever(redis, "t:lease:a", 0.6)
-    keeper.hold_forever(redis, "t:lease:b", 0.6)
-    time.sleep(1.5)  # 2.5 lease lengths: only renewals keep the keys
-    assert redis.exists("t:lease:a", "t:lease:b") == 2
-    keeper.release("t:lease:a")
-    keeper.release_prefix("t:lease:")
-    time.sleep(0.9)
-    assert redis.exists("t:lease:a", "t:lease:b") == 0 and keeper.held() == []
-    redis.flushdb()
+    try:
+        for key in (a, b):
+            redis.set(key, "w", px=int(LEASE_S * 1000))
+            keeper.hold_forever(redis, key, LEASE_S)
+        renewals, last = 0, redis.pttl(a)
+        start = time.monotonic()
+        while time.monotonic() - start < 2 * LEASE_S:  # two lease lengths: only renewals keep the keys
+            assert redis.exists(a, b) == 2, "a held lease lapsed"
+            now = redis.pttl(a)
+            renewals += now > last + 50
+            last = now
+            time.sleep(0.02)
+        assert renewals >= 2, f"{renewals} renewals in two lease lengths"
+        keeper.release(a)
+        keeper.release_prefix(f"{RUN_PREFIX}lease:")
+        assert keeper.held() == []
+        assert _wait(lambda: redis.exists(a, b) == 0, 2 * LEASE_S), "released leases must lapse within lease_s"
+    finally:
+        keeper.release_prefix(f"{RUN_PREFIX}lease:")
+        drop_keys(redis, f"{RUN_PREFIX}lease:*")
 
 
 def test_heartbeat_refreshes_a_registered_worker_only():
     redis = _redis_or_skip()
-    redis.flushdb()
-    key = "rq:worker:hb-test"
+    key = f"rq:worker:hb-{RUN_TAG}"
     worker = SimpleNamespace(connection=redis, key=key, worker_ttl=40)
     beat = Heartbeat(worker, every_s=0.1)
     assert not beat.beat() and not redis.exists(key)  # not registered yet: RQ's birth would refuse a partial hash
@@ -49,4 +70,4 @@ def test_heartbeat_refreshes_a_registered_worker_only():
     redis.hset(key, "death", "2001-01-01T00:00:00.000000Z")
     redis.hset(key, "last_heartbeat", "2000-01-01T00:00:00.000000Z")
     assert not beat.beat() and redis.hget(key, "last_heartbeat") == b"2000-01-01T00:00:00.000000Z"
-    redis.flushdb()
+    redis.delete(key)

@@ -12,19 +12,20 @@ from core.accel.serialize import structure_from_bytes
 from core.accel.structure import accel_params
 from core.scene.io import load_scene_bytes
 from tests.service.conftest import SCENE
-from tests.worker.conftest import _redis_or_skip
+from tests.worker.conftest import RUN_PREFIX, _redis_or_skip, drop_keys
 from worker.lease import LeaseKeeper
 from worker.structures import ByteLRU, fetch_or_build
+
+STRUCT = f"{RUN_PREFIX}struct"  #: this run's structure key
 
 
 @pytest.fixture
 def env(monkeypatch):
     redis = _redis_or_skip()
-    redis.flushdb()
     scene = load_scene_bytes(SCENE, "s.nff")
     spec = {"scene_id": "upload-id", "content_hash": scene.content_hash(), "kind": "regular", "params": accel_params("regular"),
             "lease_s": 2.0, "structure_ttl_s": 60,
-            "keys": {"structure": "t:struct", "structure_lock": "t:struct:lock"}}
+            "keys": {"structure": STRUCT, "structure_lock": f"{STRUCT}:lock"}}
     builds = []
     real = structure_mod.build_accel
 
@@ -34,7 +35,7 @@ def env(monkeypatch):
 
     monkeypatch.setattr(structure_mod, "build_accel", counting_build)
     yield redis, scene, spec, builds
-    redis.flushdb()
+    drop_keys(redis, f"{STRUCT}*")
 
 
 def test_concurrent_workers_build_once_and_share_the_bytes(env):
@@ -51,9 +52,9 @@ def test_concurrent_workers_build_once_and_share_the_bytes(env):
     [t.join() for t in threads]
     assert len(builds) == 1
     assert sorted(built for _, built, _ in results) == [False, False, False, True]
-    stored = structure_from_bytes(redis.get("t:struct"))
+    stored = structure_from_bytes(redis.get(STRUCT))
     assert stored.kind == "regular" and stored.scene_hash == spec["content_hash"]
-    assert not redis.exists("t:struct:lock")
+    assert not redis.exists(f"{STRUCT}:lock")
 
 
 def test_warm_worker_answers_from_memory_without_redis(env, monkeypatch):
@@ -73,7 +74,7 @@ def test_warm_worker_answers_from_memory_without_redis(env, monkeypatch):
 @pytest.mark.parametrize("blob", [b"not a structure", b"ADAGRID" + b"\x00" * 64])
 def test_corrupt_entry_is_dropped_and_rebuilt(env, blob):
     redis, scene, spec, builds = env
-    redis.set("t:struct", blob)
+    redis.set(STRUCT, blob)
     s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
     assert built and len(builds) == 1 and s.kind == "regular"
-    assert structure_from_bytes(redis.get("t:struct")).scene_hash == spec["content_hash"]
+    assert structure_from_bytes(redis.get(STRUCT)).scene_hash == spec["content_hash"]
