@@ -19,35 +19,13 @@ import numpy as np
 import pytest
 
 from core.accel.structure import BUILDERS, build_accel
+from core.bench import spd
 from core.render.options import RenderOptions
 from core.render.tiles import render_image
 from core.scene.io import load_scene
 from tests.conftest import spd_path
 
-# Havran & Sixta (1999), as listed in ../shared/spd/README.md:
-# eye, eye hits, shadow, shadow blocked, secondary, secondary hits.
-HAVRAN = {
-    "balls": (263_169, 263_169, 959_244, 285_178, 179_884, 134_368),
-    "gears": (263_169, 245_332, 2_088_012, 1_057_557, 494_338, 365_338),
-    "lattice": (263_169, 261_170, 1_180_774, 943_159, 243_210, 178_786),
-    "mount": (263_169, 173_685, 361_037, 74_555, 710_436, 472_351),
-    "rings": (263_169, 263_169, 1_077_336, 510_719, 312_879, 175_688),
-    "teapot": (263_169, 161_546, 406_340, 34_757, 226_235, 67_688),
-    "tetra": (263_169, 49_950, 46_262, 5_538, 0, 0),
-    "tree": (263_169, 169_907, 1_110_323, 47_506, 0, 0),
-}
-# Haines' table (SPD Readme, "Database Analysis"): shadow rays and secondary
-# rays (reflect + refract).  It has no lattice row.
-HAINES = {
-    "balls": (954_368, 175_095),
-    "gears": (2_246_955, 304_643 + 207_564),
-    "mount": (412_922, 354_769 + 354_769),
-    "rings": (1_085_002, 315_236),
-    "teapot": (407_656, 225_248),
-    "tetra": (46_112, 0),
-    "tree": (1_097_419, 0),
-}
-COUNTS = ("eye", "eye_hits", "shadow", "shadow_blocked", "secondary", "secondary_hits")
+COUNTS = spd.HAVRAN_COUNTS
 
 # Known gap, diagnosed: Havran & Sixta's balls secondary counts (179,884 rays,
 # 134,368 hits) are those of a tracer that starts secondary and shadow rays at
@@ -83,33 +61,23 @@ def rendered():
         if name not in cache:
             scene = load_scene(spd_path(f"{name}.nff"))
             assert (scene.camera.width, scene.camera.height) == (512, 512)
-            _, stats = render_image(scene, build_accel(scene, _fastest_kind()),
-                                    options=RenderOptions(sampling="corners", max_depth=5), tile=128)
-            r = stats["rays"]
-            cache[name] = dict(
-                zip(COUNTS, (r["eye"], r["eye_hits"], r["shadow"], r["shadow_blocked"],
-                             r["reflected"] + r["refracted"], r["reflected_hits"] + r["refracted_hits"]))
-            )
+            cache[name] = spd.counts(scene, build_accel(scene, _fastest_kind()))
         return cache[name]
 
     return render
 
 
-@pytest.mark.parametrize("name", sorted(HAVRAN))
+@pytest.mark.parametrize("name", sorted(spd.HAVRAN))
 def test_eye_rays_and_hits_match_the_invariants(rendered, name):
     got = rendered(name)
-    assert got["eye"] == HAVRAN[name][0]
-    assert abs(got["eye_hits"] - HAVRAN[name][1]) <= 3, f"{name}: {got['eye_hits']:,} eye hits vs {HAVRAN[name][1]:,}"
-
-
-def _off(got: int, want: int) -> float:
-    return 0.0 if got == want else (abs(got - want) / want if want else float("inf"))
+    assert got["eye"] == spd.HAVRAN[name][0]
+    assert spd.conforms(name, "eye_hits", got["eye_hits"]), f"{name}: {got['eye_hits']:,} eye hits vs {spd.HAVRAN[name][1]:,}"
 
 
 CASES = [
     pytest.param(name, count, marks=pytest.mark.xfail(strict=True, reason="known gap, see KNOWN_GAPS"))
     if name in KNOWN_GAPS else (name, count)
-    for name in sorted(HAVRAN) for count in ("shadow", "secondary")
+    for name in sorted(spd.HAVRAN) for count in ("shadow", "secondary")
 ]
 
 
@@ -117,11 +85,18 @@ CASES = [
 def test_shadow_and_secondary_rays_match_haines_or_havran(rendered, name, count):
     """Within 1.5 % of Haines' table or within 1 % of Havran & Sixta's."""
     got = rendered(name)[count]
-    havran = HAVRAN[name][COUNTS.index(count)]
-    haines = HAINES[name][("shadow", "secondary").index(count)] if name in HAINES else None
-    ok = _off(got, havran) <= 0.01 or (haines is not None and _off(got, haines) <= 0.015)
-    assert ok, (f"{name} {count}: {got:,}, Havran {havran:,} ({_off(got, havran):.2%} off)"
-                + (f", Haines {haines:,} ({_off(got, haines):.2%} off)" if haines is not None else ""))
+    haines, havran = spd.published(name, count)
+    assert spd.conforms(name, count, got), (
+        f"{name} {count}: {got:,}, Havran {havran:,} ({spd.off(got, havran):.2%} off)"
+        + (f", Haines {haines:,} ({spd.off(got, haines):.2%} off)" if haines is not None else ""))
+
+
+def test_the_conformance_report_names_every_scene_and_its_verdict():
+    row = {"eye_hits": 245_332, "shadow": 2_253_532, "secondary": 506_388}
+    text = spd.report({"gears": row, "lattice": {"eye_hits": 261_170, "shadow": 1_163_408, "secondary": 237_005}})
+    gears, lattice = text.splitlines()[2:]
+    assert gears.startswith("| gears | 245,332 (+0) | 2,253,532 | 2,246,955 (+0.29%)") and gears.endswith("| yes |")
+    assert "| — |" in lattice and lattice.endswith("| **no** |")  # no Haines row; 1.5 % off Havran
 
 
 @pytest.mark.parametrize("name", ["gears", "mount"])
