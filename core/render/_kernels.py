@@ -171,6 +171,21 @@ def _push(stack, sp, ox, oy, oz, dx, dy, dz, wr, wg, wb, depth, kind, tmin):
 
 
 @njit(**INLINE)
+def _spawn(stack, sp, px, py, pz, pex, pey, pez, ngx, ngy, ngz, dx, dy, dz, wr, wg, wb, depth, kind):
+    """Push a secondary ray from hit point p along (dx, dy, dz), normalised
+    here: its origin moved off the surface (geometric normal ng) to the side
+    the ray leaves on, pe the magnitudes of p's terms (offset_coord)."""
+    dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx /= dn
+    dy /= dn
+    dz /= dn
+    side = 1.0 if ngx * dx + ngy * dy + ngz * dz >= 0.0 else -1.0
+    return _push(stack, sp,
+                 offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
+                 dx, dy, dz, wr, wg, wb, depth, kind, 0.0)
+
+
+@njit(**INLINE)
 def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambient,
                 stack, ox, oy, oz, dx, dy, dz, tmin, tree, out):
     """Trace one eye ray's whole tree; add its colour to out float64 (3,) and
@@ -308,28 +323,12 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
                 refl_w = ks + tr
             else:
                 a = eta * cosi - math.sqrt(k)
-                qx = eta * rdx + a * nsx
-                qy = eta * rdy + a * nsy
-                qz = eta * rdz + a * nsz
-                qn = math.sqrt(qx * qx + qy * qy + qz * qz)
-                qx /= qn
-                qy /= qn
-                qz /= qn
-                side = 1.0 if ngx * qx + ngy * qy + ngz * qz >= 0.0 else -1.0
-                sp = _push(stack, sp,
-                           offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
-                           qx, qy, qz, wr * tr, wg * tr, wb * tr, depth + 1.0, KIND_REFR, 0.0)
-        mx = rdx + 2.0 * cosi * nsx
-        my = rdy + 2.0 * cosi * nsy
-        mz = rdz + 2.0 * cosi * nsz
-        mn = math.sqrt(mx * mx + my * my + mz * mz)
-        mx /= mn
-        my /= mn
-        mz /= mn
-        side = 1.0 if ngx * mx + ngy * my + ngz * mz >= 0.0 else -1.0
-        sp = _push(stack, sp,
-                   offset_coord(px, side * ngx, pex), offset_coord(py, side * ngy, pey), offset_coord(pz, side * ngz, pez),
-                   mx, my, mz, wr * refl_w, wg * refl_w, wb * refl_w, depth + 1.0, KIND_REFL, 0.0)
+                sp = _spawn(stack, sp, px, py, pz, pex, pey, pez, ngx, ngy, ngz,
+                            eta * rdx + a * nsx, eta * rdy + a * nsy, eta * rdz + a * nsz,
+                            wr * tr, wg * tr, wb * tr, depth + 1.0, KIND_REFR)
+        sp = _spawn(stack, sp, px, py, pz, pex, pey, pez, ngx, ngy, ngz,
+                    rdx + 2.0 * cosi * nsx, rdy + 2.0 * cosi * nsy, rdz + 2.0 * cosi * nsz,
+                    wr * refl_w, wg * refl_w, wb * refl_w, depth + 1.0, KIND_REFL)
 
 
 @njit(**KERNEL)
