@@ -1,9 +1,9 @@
 """Batched ray queries: the public ``core.intersect`` and ``core.occluded``.
 
 Each facade validates and prepares in Python, then one ``prange`` kernel runs
-the rays in chunks (about 4 per thread), each chunk with its own Scratch, so a
-query allocates per chunk and never per ray.  Results do not depend on the
-chunking.
+the rays in small chunks dealt round-robin to one worker per thread
+(core._parallel), each worker with its own Scratch, so a query allocates per
+worker and never per ray.  Results do not depend on the schedule.
 
 Directions may have any finite, non-zero magnitude, from subnormal components
 to ones near float64's largest value, and t is always in units of the
@@ -26,18 +26,16 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
 
 from core._jit import INLINE, KERNEL, PJIT
+from core._parallel import split
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS, Accel, geometry_of
 from core.errors import AdagridError
 
-CHUNKS_PER_THREAD = 4
 TINY = 2.0**-1022  #: smallest normal float64: rescaled direction components below it count as 0
-MIN_CHUNK = 64  #: rays; smaller chunks cost more in scratch set-up than they balance
 
 
 @njit(**INLINE)
@@ -92,12 +90,17 @@ def _closest_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p):
 
 
 @njit(**PJIT)
-def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, chunk_counters):
+def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, worker_counters):
+    """Nearest hits of all rays: worker w (one Scratch) takes chunks w, w +
+    workers, ... of ``chunk`` rays (core._parallel), its STAT_* counts into
+    worker_counters[w]."""
     n = o.shape[0]
-    for c in prange(chunk_counters.shape[0]):
+    workers = worker_counters.shape[0]
+    for w in prange(workers):
         s = new_scratch(n_prims, n_grids)
-        _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
-        chunk_counters[c, :] = s.counters
+        for c in range(w, (n + chunk - 1) // chunk, workers):
+            _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
+        worker_counters[w, :] = s.counters
 
 
 @njit(**KERNEL)
@@ -109,12 +112,15 @@ def _any_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out):
 
 
 @njit(**PJIT)
-def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, chunk_counters):
+def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, worker_counters):
+    """Any hits of all rays, scheduled as ``_closest_kernel``."""
     n = o.shape[0]
-    for c in prange(chunk_counters.shape[0]):
+    workers = worker_counters.shape[0]
+    for w in prange(workers):
         s = new_scratch(n_prims, n_grids)
-        _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
-        chunk_counters[c, :] = s.counters
+        for c in range(w, (n + chunk - 1) // chunk, workers):
+            _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
+        worker_counters[w, :] = s.counters
 
 
 BAD_NONFINITE = 1
@@ -176,14 +182,6 @@ def _rays(origins, directions, tmin, tmax):
     return o, d, bounds[0], bounds[1]
 
 
-def _chunks(n: int) -> tuple[int, int]:
-    """(chunk size, chunk count) for n rays."""
-    threads = numba.get_num_threads()
-    count = max(1, min(CHUNKS_PER_THREAD * threads, -(-n // MIN_CHUNK)))
-    size = max(1, -(-n // count))
-    return size, max(1, -(-n // size)) if n else 0
-
-
 def _check_counters(counters):
     if counters is not None and not (
         isinstance(counters, np.ndarray) and counters.dtype == np.int64 and counters.shape == (NSTATS,)
@@ -191,9 +189,9 @@ def _check_counters(counters):
         raise AdagridError(f"intersect: counters must be None or an int64 array of shape ({NSTATS},)")
 
 
-def _add_counters(counters, chunk_counters):
+def _add_counters(counters, worker_counters):
     if counters is not None:
-        counters += chunk_counters.sum(axis=0)
+        counters += worker_counters.sum(axis=0)
 
 
 def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
@@ -212,11 +210,12 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     n = len(o)
     out_t = np.empty(n)
     out_p = np.empty(n, np.int64)
-    size, count = _chunks(n)
-    chunk_counters = np.zeros((count, NSTATS), np.int64)
+    chunk, _, workers = split(n)
+    worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
-        _closest_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, size, out_t, out_p, chunk_counters)
-    _add_counters(counters, chunk_counters)
+        _closest_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out_t, out_p,
+                        worker_counters)
+    _add_counters(counters, worker_counters)
     return out_t, out_p
 
 
@@ -240,9 +239,9 @@ def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, co
     geom = geometry_of(scene)
     n = len(o)
     out = np.zeros(n, np.bool_)
-    size, count = _chunks(n)
-    chunk_counters = np.zeros((count, NSTATS), np.int64)
+    chunk, _, workers = split(n)
+    worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
-        _any_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, size, out, chunk_counters)
-    _add_counters(counters, chunk_counters)
+        _any_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out, worker_counters)
+    _add_counters(counters, worker_counters)
     return out

@@ -367,21 +367,23 @@ def _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, li
 
 
 @njit(**JIT)
-def _trace_chunk(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
-                 max_depth, ambient, k0, k1, rgb, counts_row):
-    """Points [k0, k1): colours into rgb, counts into counts_row int64
-    (NCOUNTS,).  One call per chunk: its Scratch, stack and counters are
-    allocated here once.  A point that is not ``owned`` (a corner shared with
-    another tile) adds no ray counts and has the structure counters put back
-    as they were."""
+def _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                  max_depth, ambient, chunk, w, workers, rgb, counts_row):
+    """Worker w of ``workers``: chunks w, w + workers, ... of ``chunk`` points
+    (core._parallel), colours into rgb, counts into counts_row int64
+    (NCOUNTS,).  Its Scratch, stack and counters are allocated here once.  A
+    point that is not ``owned`` (a corner shared with another tile) adds no
+    ray counts and has the structure counters put back as they were."""
+    n = li.shape[0]
     n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
     scratch = new_scratch(n_prims, acc.grid_box.shape[0])
     stack = np.empty((2 * max_depth + 2, S_LEN))
     tree = np.zeros(NRAYS, np.int64)
     snap = np.empty(NSTATS, np.int64)
     out = np.zeros(3)
-    _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj, owned,
-                  max_depth, ambient, k0, k1, rgb, counts_row)
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                      max_depth, ambient, c * chunk, min(n, (c + 1) * chunk), rgb, counts_row)
     for s in range(NSTATS):
         counts_row[NRAYS + s] += scratch.counters[s]
 
@@ -397,11 +399,29 @@ def render_points(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
     offsets in pixels from the screen centre (right, down).  owned uint8
     (n_pts,): 1 = count this point's rays and structure work (a corner shared
     by two tiles is counted by one of them only).  rgb float64 (n_pts, 3) out:
-    linear colour per point.  counts int64 (n_chunks, NCOUNTS) out, zeroed by
-    the caller: ray counts then STAT_* counters per chunk of ``chunk`` points.
+    linear colour per point.  counts int64 (workers, NCOUNTS) out, zeroed by
+    the caller: ray counts then STAT_* counters per worker, each worker taking
+    every workers-th chunk of ``chunk`` points (core._parallel.split).
     """
-    n = li.shape[0]
-    n_chunks = (n + chunk - 1) // chunk
-    for c in prange(n_chunks):
-        _trace_chunk(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
-                     max_depth, ambient, c * chunk, min(n, (c + 1) * chunk), rgb, counts[c])
+    workers = counts.shape[0]
+    for w in prange(workers):
+        _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                      max_depth, ambient, chunk, w, workers, rgb, counts[w])
+
+
+@njit(**PJIT)
+def pixel_means(pts, nx, ny, corners, out):
+    """The pixels of a rectangle's lattice colours: pts float64 (ny * nx, 3)
+    row-major; out float32 (h, w, 3), h = ny - 1 and w = nx - 1 for
+    ``corners`` (each pixel the mean of its four corners, in the fixed order
+    ((tl + tr) + (bl + br)) / 4, so a pixel is the same whichever rectangle
+    made it), else the points themselves.  Parallel over rows."""
+    h, w = out.shape[0], out.shape[1]
+    for y in prange(h):
+        for x in range(w):
+            k = y * nx + x
+            for ch in range(3):
+                if corners:
+                    out[y, x, ch] = ((pts[k, ch] + pts[k + 1, ch]) + (pts[k + nx, ch] + pts[k + nx + 1, ch])) * 0.25
+                else:
+                    out[y, x, ch] = pts[k, ch]

@@ -25,7 +25,6 @@ from core.render.camera import F_EYE
 from core.render.stats import NRAYS, R_EYE, R_EYE_HITS
 
 
-
 @njit(**KERNEL)
 def _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, k0, k1, prim_out, counts_row):
     """The per-point loop of ``_prims_chunk``, without reference counting so
@@ -51,11 +50,15 @@ def _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, k0, k1, prim_o
 
 
 @njit(**JIT)
-def _prims_chunk(geom, acc, frame, li, lj, owned, k0, k1, prim_out, counts_row):
+def _prims_worker(geom, acc, frame, li, lj, owned, chunk, w, workers, prim_out, counts_row):
+    """Worker w's chunks (core._parallel): one Scratch for all of them."""
+    n = li.shape[0]
     n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
     scratch = new_scratch(n_prims, acc.grid_box.shape[0])
     snap = np.empty(NSTATS, np.int64)
-    _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, k0, k1, prim_out, counts_row)
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, c * chunk, min(n, (c + 1) * chunk),
+                      prim_out, counts_row)
     for s in range(NSTATS):
         counts_row[NRAYS + s] += scratch.counters[s]
 
@@ -67,13 +70,13 @@ def primary_prims(geom, acc, frame, li, lj, owned, chunk, prim_out, counts):
     geom, acc: Geometry and Accel tuples; frame float64 (16,) (CameraFrame);
     li, lj float64 (n,) lattice offsets; owned uint8 (n,): count this point.
     prim_out int64 (n,) out: global primitive index, -1 on a miss.  counts
-    int64 (n_chunks, NCOUNTS) out, zeroed by the caller: the queries are
-    counted as eye rays (slots R_EYE, R_EYE_HITS) plus STAT_* counters.
+    int64 (workers, NCOUNTS) out, zeroed by the caller: the queries are
+    counted as eye rays (slots R_EYE, R_EYE_HITS) plus STAT_* counters, per
+    worker of the core._parallel schedule with chunks of ``chunk`` points.
     """
-    n = li.shape[0]
-    n_chunks = (n + chunk - 1) // chunk
-    for c in prange(n_chunks):
-        _prims_chunk(geom, acc, frame, li, lj, owned, c * chunk, min(n, (c + 1) * chunk), prim_out, counts[c])
+    workers = counts.shape[0]
+    for w in prange(workers):
+        _prims_worker(geom, acc, frame, li, lj, owned, chunk, w, workers, prim_out, counts[w])
 
 
 @njit(**JIT)

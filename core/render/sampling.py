@@ -58,12 +58,12 @@ from contextlib import contextmanager
 import numba
 import numpy as np
 
+from core._parallel import split
 from core.accel.layout import geometry_of
 from core.errors import AdagridError
 from core.render.camera import camera_frame
 from core.render.stats import NCOUNTS, SAMPLING_COUNTS, stats_dict
 
-MIN_CHUNK = 64  #: fewest lattice points per parallel chunk (each chunk allocates a Scratch)
 #: below this many points a batch runs on one thread.  An adaptive tile traces
 #: one small batch per level; numba's OpenMP pool spin-waits, and on a loaded
 #: 2-core box a parallel launch measured 8-16 ms against ~30 us of work per
@@ -103,11 +103,6 @@ def _check_rect(cf, x0, y0, x1, y1):
         )
 
 
-def _chunk(n_pts: int) -> int:
-    # Chunking only spreads work over threads; no result depends on it.
-    return max(MIN_CHUNK, -(-n_pts // (4 * numba.get_num_threads())))
-
-
 @contextmanager
 def _threads_for(n_pts: int):
     """One thread for a small batch (adaptive levels trace many); results do not depend on it."""
@@ -144,10 +139,10 @@ class _Tracer:
         rgb = np.zeros((n, 3))
         if n == 0:
             return rgb
-        chunk = _chunk(n)
-        counts = np.zeros((-(-n // chunk), NCOUNTS), np.int64)
         mats, prim_mat, lights, bg = self.arrays
         with _threads_for(n):
+            chunk, _, workers = split(n)
+            counts = np.zeros((workers, NCOUNTS), np.int64)
             render_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
                           np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
                           self.options.max_depth, self.options.ambient, chunk, rgb, counts)
@@ -162,9 +157,9 @@ class _Tracer:
         prim = np.full(n, -1, np.int64)
         if n == 0:
             return prim
-        chunk = _chunk(n)
-        counts = np.zeros((-(-n // chunk), NCOUNTS), np.int64)
         with _threads_for(n):
+            chunk, _, workers = split(n)
+            counts = np.zeros((workers, NCOUNTS), np.int64)
             primary_prims(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
                           np.ascontiguousarray(owned), chunk, prim, counts)
         self.counts += counts.sum(axis=0)

@@ -18,6 +18,7 @@ from contextlib import contextmanager
 import numba
 import numpy as np
 
+from core._parallel import split
 from core.accel.layout import geometry_of
 from core.errors import AdagridError
 from core.render.camera import camera_frame, framing_camera, lattice
@@ -25,7 +26,10 @@ from core.render.options import RenderOptions
 from core.render.stats import NCOUNTS, empty_stats, merge_stats, stats_dict
 from core.scene.model import Camera
 
-MIN_CHUNK = 64  #: fewest lattice points per parallel chunk (each chunk allocates a Scratch)
+#: Lattice points per parallel call of a whole-image render: render_image
+#: traces bands of whole rows of about this many points, each one parallel
+#: region (a few per image; each band a progress step).
+BAND_POINTS = 1 << 16
 
 
 def _render_arrays(scene):
@@ -82,7 +86,17 @@ def render_tile(scene, structure, camera: Camera | None, x0: int, y0: int, x1: i
             f"render: tile [{x0}, {x1}) x [{y0}, {y1}) is empty or outside the "
             f"{cf.width}x{cf.height} image; give 0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height"
         )
-    accel = _accel_of(scene, structure)
+    pix = np.empty((y1 - y0, x1 - x0, 3), np.float32)
+    counts = _trace_rect(scene, _accel_of(scene, structure), cf, options, x0, y0, x1, y1, pix)
+    return pix, stats_dict(counts)
+
+
+def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: int, y1: int, out):
+    """Trace the pixels [x0, x1) x [y0, y1) of centre or corner sampling in one
+    parallel call (core._parallel's schedule) into ``out`` float32 (h, w, 3)
+    and return their counts int64 (NCOUNTS,).  The rectangle is a tile, or a
+    band of whole rows of ``render_image``: corner points on its right /
+    bottom edge are owned by the next rectangle unless it ends the image."""
     geom = geometry_of(scene)
     mats, prim_mat, lights, bg = _render_arrays(scene)
     li, lj, nx, ny = lattice(cf.width, cf.height, x0, y0, x1, y1, options.sampling)
@@ -99,24 +113,18 @@ def render_tile(scene, structure, camera: Camera | None, x0: int, y0: int, x1: i
         owned = np.ones(nx * ny, np.uint8)
 
     n_pts = nx * ny
-    # Chunking only spreads work over threads; no result depends on it.
-    chunk = max(MIN_CHUNK, -(-n_pts // (4 * numba.get_num_threads())))
-    n_chunks = -(-n_pts // chunk)
+    # The schedule only spreads work over threads; no result depends on it.
+    chunk, _, workers = split(n_pts)
     rgb = np.zeros((n_pts, 3))
-    counts = np.zeros((n_chunks, NCOUNTS), np.int64)
+    counts = np.zeros((workers, NCOUNTS), np.int64)
     # Imported here so that stats, tiling and options load without the traversal kernels.
-    from core.render._kernels import render_points
+    from core.render._kernels import pixel_means, render_points
 
     render_points(geom, accel, mats, prim_mat, lights, bg, cf.frame, li, lj, owned,
                   options.max_depth, options.ambient, chunk, rgb, counts)
 
-    pts = rgb.reshape(ny, nx, 3)
-    if options.sampling == "corners":
-        # Fixed summation order, so a pixel is the same whichever tile made it.
-        pix = ((pts[:-1, :-1] + pts[:-1, 1:]) + (pts[1:, :-1] + pts[1:, 1:])) * 0.25
-    else:
-        pix = pts
-    return np.ascontiguousarray(pix, dtype=np.float32), stats_dict(counts.sum(axis=0))
+    pixel_means(rgb, nx, ny, options.sampling == "corners", out)
+    return counts.sum(axis=0)
 
 
 def tile_rects(width: int, height: int, tile: int):
@@ -148,34 +156,51 @@ def num_threads(threads: int | None):
 
 def render_image(scene, structure, camera: Camera | None = None, options: RenderOptions | None = None,
                  *, tile: int = 64, threads: int | None = None, progress: bool = False, reference=None):
-    """Render the whole image of ``camera`` (default: the scene's) tile by tile.
+    """Render the whole image of ``camera`` (default: the scene's).
 
-    Returns ``(rgb, stats)``: float32 (H, W, 3) linear RGB stitched from the
-    tiles, and their merged stats dict.  ``progress`` shows a tqdm bar over
-    tiles on stderr.  ``reference``: an optional (H, W, 3) linear RGB image
-    of the same view; the stats then hold its ``error`` block
-    (core.bench.error.image_error: rmse, max_abs, psnr_db, frac_over_1_255).
-    Sampled renders (samples > 1, adaptive) add a ``sampling`` block.
+    Returns ``(rgb, stats)``: float32 (H, W, 3) linear RGB, and the stats
+    dict, both equal to those stitched and merged from ``render_tile`` of any
+    tiling.  Centre and corner sampling trace bands of whole rows
+    (BAND_POINTS lattice points each), every band one parallel region over
+    all of numba's threads with small chunks dealt round-robin
+    (core._parallel), so no slow part of the image holds the other threads;
+    sampled renders (samples > 1, adaptive) go tile by tile (``tile``
+    pixels), each tile parallel the same way.  ``threads``: numba threads
+    (default: numba's current count).  ``progress`` shows a tqdm bar on
+    stderr.  ``reference``: an optional (H, W, 3) linear RGB image of the same
+    view; the stats then hold its ``error`` block (core.bench.error.image_error:
+    rmse, max_abs, psnr_db, frac_over_1_255).  Sampled renders add a
+    ``sampling`` block.
     """
     options = options or RenderOptions()
     camera = scene_camera(scene, camera)
     cf = camera_frame(camera)
-    rects = tile_rects(cf.width, cf.height, int(tile))
-    image = np.zeros((cf.height, cf.width, 3), np.float32)
+    sampled = options.sampling == "adaptive" or options.samples > 1
+    if sampled:
+        rects = tile_rects(cf.width, cf.height, int(tile))
+    else:
+        rows = max(1, BAND_POINTS // (cf.width + 1))
+        rects = [(0, y, cf.width, min(y + rows, cf.height)) for y in range(0, cf.height, rows)]
+        accel = _accel_of(scene, structure)
+        lattice_frame = camera_frame(camera, options.sampling)
+    image = np.empty((cf.height, cf.width, 3), np.float32)  # every pixel is written below
     stats = empty_stats()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(rects), unit="tile", desc="render", leave=False)
+        bar = tqdm(total=cf.height, unit="row", desc="render", leave=False)
     try:
         with num_threads(threads):
             for x0, y0, x1, y1 in rects:
-                rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
-                image[y0:y1, x0:x1] = rgb
+                if sampled:
+                    rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
+                    image[y0:y1, x0:x1] = rgb
+                else:  # a band of whole rows: a contiguous slice of the image
+                    s = stats_dict(_trace_rect(scene, accel, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
                 stats = merge_stats(stats, s)
-                if bar is not None:
-                    bar.update(1)
+                if bar is not None and x1 == cf.width:
+                    bar.update(y1 - y0)
     finally:
         if bar is not None:
             bar.close()

@@ -1,0 +1,45 @@
+"""How a batch of rays or lattice points is spread over numba's threads: the
+one schedule every parallel kernel uses (the render, sampling and query
+kernels).
+
+A batch of ``n`` items is cut into chunks of ``chunk`` consecutive items, and
+one ``prange`` iteration per *worker* (``workers`` <= numba's thread count)
+takes chunks ``w, w + workers, w + 2 workers, ...``::
+
+    for w in prange(workers):
+        scratch = ...                      # once per worker, not per chunk
+        for c in range(w, n_chunks, workers):
+            trace items [c * chunk, min(n, (c + 1) * chunk))
+
+numba's ``prange`` hands each thread one contiguous block of iterations, so
+chunks taken in order would give one thread the image's silhouette and the
+other its background.  Dealt round-robin in small chunks, neighbouring chunks
+(which cost about the same) go to different threads, and every thread ends
+within about one chunk of the others.  Each worker allocates its traversal
+scratch once.  No result depends on the schedule: every item is computed
+alone, and counts are integers summed over workers.
+"""
+
+from __future__ import annotations
+
+import numba
+
+#: Fewest items per chunk: below this a chunk's loop set-up starts to show.
+MIN_CHUNK = 32
+#: Chunks per worker aimed for: enough that the last chunk of one thread is a
+#: small part of its share, few enough that their set-up stays negligible.
+CHUNKS_PER_WORKER = 32
+#: Most items per chunk, so a huge batch still deals out fine-grained work.
+MAX_CHUNK = 1024
+
+
+def split(n: int, threads: int | None = None) -> tuple[int, int, int]:
+    """``(chunk, n_chunks, workers)`` for a batch of ``n`` items over
+    ``threads`` threads (default: numba's current count).  ``n_chunks`` =
+    ceil(n / chunk), ``workers`` = min(threads, n_chunks), both 0 when n is 0."""
+    threads = numba.get_num_threads() if threads is None else int(threads)
+    if n <= 0:
+        return MIN_CHUNK, 0, 0
+    chunk = min(MAX_CHUNK, max(MIN_CHUNK, -(-n // (CHUNKS_PER_WORKER * max(1, threads)))))
+    n_chunks = -(-n // chunk)
+    return chunk, n_chunks, max(1, min(threads, n_chunks))
