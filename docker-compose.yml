@@ -47,8 +47,9 @@ services:
   # Scalable: no container name, no published port.  `--scale worker=N`.
   worker:
     <<: *adagrid
-    # Each worker traces a tile on all the cores it sees; with several workers on
-    # one host, give each a share, e.g. command: ["adagrid", "worker", "--threads", "2"].
+    # Each container runs one one-thread worker process per core it sees (the
+    # measured best: README, "Threads and processes"); with several containers
+    # on one host, give each a share, e.g. command: ["adagrid", "worker", "--processes", "2"].
     command: ["adagrid", "worker"]
     stop_grace_period: 30s
 

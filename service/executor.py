@@ -1,15 +1,15 @@
 """The embedded executor: renders in this process, tiles on a thread pool.
 
 Used when no Redis is configured, so ``pip install`` and ``adagrid serve`` are
-all a user needs.  ``Settings.threads`` cores trace, and never more:
-
-- with numba's default ``workqueue`` threading layer (what pip installs),
-  kernels may not be launched from two threads at once, so one tile traces at
-  a time, on ``threads`` numba threads (the kernels deal small chunks of the
-  tile round-robin to them, core._parallel); the pool's other threads prepare
-  and store tiles meanwhile;
-- with a thread-safe layer (``tbb`` or ``omp``), ``threads`` tiles trace at
-  once, each on one numba thread (the kernels release the GIL).
+all a user needs.  ``Settings.threads`` tiles trace at once, each on one
+numba thread of its pool thread, so that many cores trace and never more.  A
+one-thread trace runs the kernels' serial worker without entering numba's
+threading layer (core.render._kernels.trace_points), so the tiles may run
+concurrently under any layer (the default ``workqueue`` aborts on concurrent
+parallel launches), and the kernels release the GIL.  Tiles are handed to
+whichever pool thread is free, so a slow tile never holds the others; one
+parallel region per tile instead measured 1.2x on 2 cores, as waking a
+second thread for every 64 x 64 tile cost about what the tile did.
 
 State lives in a ``MemoryStore`` and built structures in a
 ``StructureCache``; both are lost when the process exits.
@@ -48,11 +48,9 @@ class EmbeddedExecutor:
         self.store = store
         self.settings = settings
         self.cache = StructureCache(settings.structure_cache_bytes)
-        self._tiles = ThreadPoolExecutor(settings.threads, thread_name_prefix="adagrid-tile")
-        #: numba threads of a tile traced alone (workqueue layer): every core asked for, within numba's own
-        self._tile_threads = max(1, min(settings.threads, numba.config.NUMBA_NUM_THREADS))
-        self._kernel_lock = threading.Lock()
-        self._threadsafe: bool | None = None  # numba's threading layer, known after the first tile
+        # One numba thread per pool thread: the tiles themselves are the parallelism.
+        self._tiles = ThreadPoolExecutor(settings.threads, thread_name_prefix="adagrid-tile",
+                                         initializer=numba.set_num_threads, initargs=(1,))
         self._renders = ThreadPoolExecutor(2, thread_name_prefix="adagrid-render")
         self._scenes: OrderedDict[str, object] = OrderedDict()
         self._scene_lock = threading.Lock()
@@ -166,22 +164,14 @@ class EmbeddedExecutor:
             store.update_render(rid, finished=time.time())
 
     def _tile(self, rid, index, rect, scene, structure, camera, options) -> None:
-        from core.render.tiles import num_threads, render_tile
+        from core.render.tiles import render_tile
 
         if rid in self._cancelled or self._closing.is_set():
             return
         for attempt in range(1, self.settings.max_attempts + 1):
             try:
                 t0 = time.perf_counter()
-                if self._threadsafe:
-                    with num_threads(1):  # the tiles on the pool's threads are the parallelism
-                        rgb, stats = render_tile(scene, structure, camera, *rect, options)
-                else:
-                    # numba's workqueue layer aborts on concurrent kernel launches: one tile at a time,
-                    # parallel inside.
-                    with self._kernel_lock, num_threads(self._tile_threads):
-                        rgb, stats = render_tile(scene, structure, camera, *rect, options)
-                        self._threadsafe = numba.threading_layer() in ("omp", "tbb")
+                rgb, stats = render_tile(scene, structure, camera, *rect, options)
                 break
             except AdagridError:
                 raise

@@ -3,8 +3,8 @@ work per tile as the tile count grows.
 
     python -m worker.bench [--redis redis://127.0.0.1:6379/14] [--scenes DIR] [--tile 64] [--size 512]
 
-Starts the service in-process (Redis mode) and one ``adagrid worker``
-subprocess, on a database it flushes (default 14: use a spare one).
+Starts the service in-process (Redis mode) and ``adagrid worker``
+subprocesses, on a database it flushes (default 14: use a spare one).
 
 1. Overhead: every SPD scene found in --scenes is rendered 1 + --repeat
    times at size x size in tile x tile tiles (--accel, default the library
@@ -18,8 +18,14 @@ subprocess, on a database it flushes (default 14: use a spare one).
    column therefore also compares that wall time with the same tiles traced
    by this process alone (render_tile in a loop, no queue; the worker idle),
    right after each measured render.
+   This part runs one worker on one thread (``--threads 1``), so its tiles
+   are traced one after another.
 2. Linearity: a tiny scene rendered into 64 .. 4096 tiles; Redis commands
    (INFO commandstats) per tile must stay flat.
+3. Worker set-ups: the teapot's render (median of --repeat, structure warm)
+   with 1 worker on 1 thread, 1 worker on every core, and one worker per core
+   on 1 thread each: the wall time (``total_s``) and its speedup over the
+   first.
 """
 
 from __future__ import annotations
@@ -53,7 +59,7 @@ def _bare_tracer(path: Path, args):
     no queue, and returns the summed seconds (the kernels warm, the structure
     built once; the same view, options and accel as the service's render)."""
     from core.accel.structure import DEFAULT_KIND, build_accel
-    from core.render.tiles import render_tile, tile_rects, warm_up
+    from core.render.tiles import num_threads, render_tile, tile_rects, warm_up
     from core.scene.io import load_scene
 
     scene = load_scene(str(path))
@@ -65,13 +71,68 @@ def _bare_tracer(path: Path, args):
 
     def trace() -> float:
         total = 0.0
-        for rect in rects:
-            t0 = time.perf_counter()
-            render_tile(scene, structure, camera, *rect)
-            total += time.perf_counter() - t0
+        with num_threads(1):  # as the measured worker (--threads 1)
+            for rect in rects:
+                t0 = time.perf_counter()
+                render_tile(scene, structure, camera, *rect)
+                total += time.perf_counter() - t0
         return total
 
     return trace
+
+
+class _Workers:
+    """``count`` ``adagrid worker`` subprocesses on ``queue``, each on ``threads`` threads."""
+
+    def __init__(self, redis, url: str, queue: str, count: int, threads: int):
+        from rq import Queue, Worker
+
+        self.procs = [
+            subprocess.Popen([sys.executable, "-m", "core.cli", "worker", "--redis", url, "--queue", queue,
+                              "--name", f"bench-{count}x{threads}-{k}", "--threads", str(threads)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for k in range(count)
+        ]
+        while len(Worker.all(queue=Queue(queue, connection=redis))) < count:
+            time.sleep(0.2)
+
+    def close(self) -> None:
+        for w in self.procs:
+            w.terminate()
+        for w in self.procs:
+            try:
+                w.wait(20)
+            except subprocess.TimeoutExpired:  # RQ's teardown can wait out its pubsub thread's 60 s poll
+                w.kill()
+                w.wait(10)
+
+
+def _setups(client, redis, args, url: str, queue: str) -> None:
+    """Part 3 of the module doc."""
+    cores = os.cpu_count() or 1
+    path = Path(args.scenes) / "teapot.nff"
+    if not path.exists():
+        print(f"worker set-ups: (absent: {path})")
+        return
+    sid = client.post(f"/v1/scenes?filename={path.name}", content=path.read_bytes()).json()["scene_id"]
+    body = {"tile_size": args.tile, "camera": {"width": args.size, "height": args.size}}
+    print(f"\nworker set-ups, teapot {args.size}x{args.size} in {args.tile}x{args.tile} tiles "
+          f"(median of {args.repeat} renders, wall time)")
+    base = None
+    for count, threads in ((1, 1), (1, cores), (cores, 1)):
+        workers = _Workers(redis, url, queue, count, threads)
+        try:
+            walls = []
+            for rep in range(1 + args.repeat):
+                rid = client.post(f"/v1/scenes/{sid}/renders", json=body).json()["render_id"]
+                wall = _wait(client, redis, rid)["timings"]["total_s"]
+                if rep:
+                    walls.append(wall)
+        finally:
+            workers.close()
+        wall = sorted(walls)[len(walls) // 2]
+        base = base or wall
+        print(f"  {count} worker(s) x {threads} thread(s): {wall:.3f} s, {base / wall:.2f}x")
 
 
 def main(argv=None) -> int:
@@ -87,7 +148,6 @@ def main(argv=None) -> int:
 
     from fastapi.testclient import TestClient
     from redis import Redis
-    from rq import Queue, Worker
 
     from service.main import create_app
     from service.settings import Settings
@@ -95,11 +155,8 @@ def main(argv=None) -> int:
     redis = Redis.from_url(args.redis)
     redis.flushdb()
     queue = "bench"
-    worker = subprocess.Popen([sys.executable, "-m", "core.cli", "worker", "--redis", args.redis, "--queue", queue,
-                               "--name", "bench"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = _Workers(redis, args.redis, queue, 1, 1)
     try:
-        while not Worker.all(queue=Queue(queue, connection=redis)):
-            time.sleep(0.2)
         settings = Settings(redis_url=args.redis, queue=queue, max_tiles=100_000)
         accel = {"kind": args.accel} if args.accel else {}
         with TestClient(create_app(settings)) as client:
@@ -146,13 +203,10 @@ def main(argv=None) -> int:
                 n = done["tiles_total"]
                 print(f"{n:6d} tiles: {calls:8d} commands, {calls / n:6.1f} per tile, "
                       f"{done['timings']['total_s']:.2f} s")
+            worker.close()
+            _setups(client, redis, args, args.redis, queue)
     finally:
-        worker.terminate()
-        try:
-            worker.wait(20)
-        except subprocess.TimeoutExpired:  # RQ's teardown can wait out its pubsub thread's 60 s poll
-            worker.kill()
-            worker.wait(10)
+        worker.close()
         redis.flushdb()
     return 0
 

@@ -1,10 +1,23 @@
-"""``adagrid worker``: an RQ worker for the service's tile jobs."""
+"""``adagrid worker``: RQ workers for the service's tile jobs.
+
+By default one worker process per core, each tracing on one thread
+(``--processes`` = the CPU count, ``--threads`` = cores / processes): on 2
+cores two one-thread workers rendered the teapot 1.99x faster than one, and
+one two-thread worker 1.56x (``python -m worker.bench``, part 3): separate
+processes share no interpreter lock and no batch boundaries.  Processes times
+threads never exceed the cores unless asked.  The first worker runs in this
+process; the others are its children, stopped with it (on Linux even when it
+is killed: they get SIGKILL when their parent dies).
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import os
+import signal
+import subprocess
+import sys
 
 DEFAULT_REDIS = "redis://localhost:6379/0"
 HEARTBEAT_S = 5.0  #: default seconds between heartbeats (Settings.worker_fresh_s, 15 s, is three of them)
@@ -23,8 +36,12 @@ def register(subparsers) -> None:
                    help=f"Redis URL (default: $ADAGRID_REDIS_URL, else {DEFAULT_REDIS})")
     p.add_argument("--queue", default=None, help="queue name (default: $ADAGRID_QUEUE, else 'adagrid')")
     p.add_argument("--burst", action="store_true", help="exit when the queue is empty")
-    p.add_argument("--threads", type=int, default=None, help="numba threads per tile (default: all cores)")
-    p.add_argument("--name", default=None, help="worker name shown by `rq info` (default: random)")
+    p.add_argument("--processes", type=int, default=None,
+                   help="worker processes to run (default: one per core)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="threads each worker traces tiles on, one tile each (default: cores / processes)")
+    p.add_argument("--name", default=None,
+                   help="worker name shown by `rq info` (default: random); more processes are NAME-1, NAME-2, ...")
     p.add_argument("--heartbeat", type=float, default=None, metavar="S",
                    help=f"seconds between heartbeats, also during a job (default: $ADAGRID_WORKER_HEARTBEAT_S, "
                         f"else {HEARTBEAT_S:g}); keep it under the service's ADAGRID_WORKER_FRESH_S")
@@ -34,12 +51,6 @@ def register(subparsers) -> None:
 
 def _work(args: argparse.Namespace) -> int:
     from redis import Redis
-    from rq import Queue, SimpleWorker
-    from rq.serializers import JSONSerializer
-
-    from core.render.tiles import num_threads
-    from worker.lease import Heartbeat
-    from worker.tasks import warm_up
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     log = logging.getLogger("adagrid.worker")
@@ -50,12 +61,72 @@ def _work(args: argparse.Namespace) -> int:
         raise SystemExit(f"adagrid worker: heartbeat {every:g} s: give a positive number of seconds")
     redis = Redis.from_url(url)
     redis.ping()  # fail fast, with redis' own message, when the server is not there
+    cores = os.cpu_count() or 1
+    processes = args.processes if args.processes is not None else cores
+    if processes < 1:
+        raise SystemExit(f"adagrid worker: --processes {processes}: give at least 1")
+    threads = args.threads if args.threads is not None else max(1, cores // processes)
+    children = _spawn(args, processes - 1, threads)
+    try:
+        _serve(args, redis, name, every, threads, log)
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.terminate()
+        for child in children:
+            try:
+                child.wait(30)
+            except subprocess.TimeoutExpired:
+                child.kill()
+    return 0
 
-    with num_threads(args.threads):
+
+def _die_with_parent() -> None:
+    """In a child, before exec: SIGKILL when the parent dies (Linux prctl)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _spawn(args, count: int, threads: int) -> list:
+    """``count`` more one-process workers like this one."""
+    children = []
+    for k in range(1, count + 1):
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--threads", str(threads)]
+        for flag in ("redis", "queue", "heartbeat"):
+            if getattr(args, flag) is not None:
+                cmd += [f"--{flag}", str(getattr(args, flag))]
+        if args.name:
+            cmd += ["--name", f"{args.name}-{k}"]
+        if args.burst:
+            cmd.append("--burst")
+        if args.verbose:
+            cmd.append("--verbose")
+        children.append(subprocess.Popen(cmd, preexec_fn=_die_with_parent if sys.platform == "linux" else None))
+    return children
+
+
+def _serve(args, redis, name: str, every: float, threads: int, log) -> None:
+    from rq import Queue, SimpleWorker
+    from rq.serializers import JSONSerializer
+
+    from core.render.tiles import num_threads
+    from worker.lease import Heartbeat
+    from worker.tasks import warm_up
+
+    with num_threads(min(threads, _numba_threads())):
         log.info("warming numba kernels ...")
         log.info("kernels ready in %.2f s", warm_up())
         queue = Queue(name, connection=redis, serializer=JSONSerializer)
         w = SimpleWorker([queue], connection=redis, serializer=JSONSerializer, name=args.name)
         with Heartbeat(w, every):
             w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
-    return 0
+
+
+def _numba_threads() -> int:
+    import numba
+
+    return numba.config.NUMBA_NUM_THREADS

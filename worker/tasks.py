@@ -138,6 +138,24 @@ class WorkerState:
         # Batch results are written (and the next batch claimed) by this thread
         # while the next batch traces (the kernels release the GIL).
         self.writer = ThreadPoolExecutor(1, thread_name_prefix="adagrid-result")
+        self._tracers: ThreadPoolExecutor | None = None
+        self.trace_threads = 1  #: threads of the tracing pool, once made
+
+    def tracers(self) -> ThreadPoolExecutor:
+        """The pool a batch's tiles trace on: as many threads as numba has in
+        the thread that first asks (``adagrid worker --threads``, default every
+        core), each tracing whole tiles on one numba thread, so the tiles of a
+        batch go to whichever thread is free and no more cores are busy than
+        asked for.  One tile at a time on every thread measured 1.2x on 2
+        cores with 64-pixel tiles (each tile's parallel region woke the second
+        thread for about as long as the tile took)."""
+        if self._tracers is None:
+            import numba
+
+            self.trace_threads = numba.get_num_threads()
+            self._tracers = ThreadPoolExecutor(self.trace_threads, thread_name_prefix="adagrid-trace",
+                                               initializer=numba.set_num_threads, initargs=(1,))
+        return self._tracers
 
     def spec(self, redis, spec_key: str) -> dict | None:
         spec = self.specs.get(spec_key)
@@ -298,7 +316,10 @@ def trace_tiles(spec_key: str) -> dict:
     keys = spec["keys"]
     name = _worker_name()
     script = redis.register_script(BATCH_LUA)
-    target_s = float(spec.get("batch_s", DEFAULT_BATCH_S))
+    pool = STATE.tracers()
+    # A batch's tiles trace on the pool's threads at once: about batch_s of
+    # wall time is batch_s of trace time on each.
+    target_s = float(spec.get("batch_s", DEFAULT_BATCH_S)) * STATE.trace_threads
     seen = f"{keys['structure']}:{spec['tile_size']}"
     mean = STATE.tile_s.get(seen)
     first = batch_size(mean or 0.0, 0 if mean is None else 1, target_s)
@@ -322,19 +343,21 @@ def trace_tiles(spec_key: str) -> dict:
         # The first look-ahead claim also moves the render to "tracing".
         ahead = STATE.writer.submit(_batch, script, spec, name, [], first, True)
 
+        def trace_one(index: int, ahead=None):
+            if _stopped(ahead):  # cancelled or failed meanwhile: trace no more of this batch
+                return None
+            x0, y0, x1, y1 = rects[index]
+            t0 = time.perf_counter()
+            rgb, stats = trace_tile(scene, structure, camera, x0, y0, x1, y1, options)
+            return index, rects[index], rgb, stats, time.perf_counter() - t0
+
         while current or ahead is not None:
-            results = []
-            for index in current:
-                if _stopped(ahead):  # cancelled or failed meanwhile: trace no more of this batch
-                    break
-                x0, y0, x1, y1 = rects[index]
-                t0 = time.perf_counter()
-                rgb, stats = trace_tile(scene, structure, camera, x0, y0, x1, y1, options)
-                trace_s = time.perf_counter() - t0
-                results.append((index, rects[index], rgb, stats, trace_s))
-                traced.append(index)
-                traced_s += trace_s
-            untraced, nxt = current[len(results):], []
+            done = [f.result() for f in [pool.submit(trace_one, i, ahead) for i in current]]
+            results = [r for r in done if r is not None]
+            for r in results:
+                traced.append(r[0])
+                traced_s += r[4]
+            untraced, nxt = [i for i, r in zip(current, done) if r is None], []
             if ahead is not None:  # the previous batch's write: done while this batch traced
                 _, status, completed, nxt = ahead.result()
                 ahead = None

@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from core._jit import INLINE, KERNEL, PJIT
+from core._jit import INLINE, JIT, KERNEL, PJIT
 from core._parallel import split
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS, Accel, geometry_of
@@ -89,18 +89,23 @@ def _closest_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p):
         out_p[i] = p
 
 
+@njit(**JIT)
+def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out_t, out_p, counters_row):
+    """Worker w of ``workers`` (one Scratch): chunks w, w + workers, ... of
+    ``chunk`` rays (core._parallel), its STAT_* counts into counters_row."""
+    n = o.shape[0]
+    s = new_scratch(n_prims, n_grids)
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
+    counters_row[:] = s.counters
+
+
 @njit(**PJIT)
 def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, worker_counters):
-    """Nearest hits of all rays: worker w (one Scratch) takes chunks w, w +
-    workers, ... of ``chunk`` rays (core._parallel), its STAT_* counts into
-    worker_counters[w]."""
-    n = o.shape[0]
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        s = new_scratch(n_prims, n_grids)
-        for c in range(w, (n + chunk - 1) // chunk, workers):
-            _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
-        worker_counters[w, :] = s.counters
+        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out_t, out_p,
+                        worker_counters[w])
 
 
 @njit(**KERNEL)
@@ -111,16 +116,21 @@ def _any_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out):
         out[i] = any_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
 
 
+@njit(**JIT)
+def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out, counters_row):
+    """Any hits, scheduled as ``_closest_worker``."""
+    n = o.shape[0]
+    s = new_scratch(n_prims, n_grids)
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
+    counters_row[:] = s.counters
+
+
 @njit(**PJIT)
 def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, worker_counters):
-    """Any hits of all rays, scheduled as ``_closest_kernel``."""
-    n = o.shape[0]
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        s = new_scratch(n_prims, n_grids)
-        for c in range(w, (n + chunk - 1) // chunk, workers):
-            _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
-        worker_counters[w, :] = s.counters
+        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out, worker_counters[w])
 
 
 BAD_NONFINITE = 1
@@ -213,8 +223,12 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     chunk, _, workers = split(n)
     worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
-        _closest_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out_t, out_p,
-                        worker_counters)
+        if workers == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
+            _closest_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1,
+                            out_t, out_p, worker_counters[0])
+        else:
+            _closest_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out_t, out_p,
+                            worker_counters)
     _add_counters(counters, worker_counters)
     return out_t, out_p
 
@@ -242,6 +256,10 @@ def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, co
     chunk, _, workers = split(n)
     worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
-        _any_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out, worker_counters)
+        if workers == 1:
+            _any_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1, out,
+                        worker_counters[0])
+        else:
+            _any_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out, worker_counters)
     _add_counters(counters, worker_counters)
     return out

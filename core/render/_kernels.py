@@ -409,15 +409,31 @@ def render_points(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
                       max_depth, ambient, chunk, w, workers, rgb, counts[w])
 
 
-@njit(**PJIT)
+def trace_points(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                 max_depth, ambient, chunk, rgb, counts):
+    """``render_points``, or with one worker (counts of shape (1, NCOUNTS))
+    its serial worker alone: a one-thread call never enters numba's threading
+    layer, so any number of Python threads may trace at once (the default
+    ``workqueue`` layer aborts on concurrent parallel launches), and no
+    thread pool is woken for nothing."""
+    if counts.shape[0] == 1:
+        _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                      max_depth, ambient, chunk, 0, 1, rgb, counts[0])
+    else:
+        render_points(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
+                      max_depth, ambient, chunk, rgb, counts)
+
+
+@njit(**JIT)
 def pixel_means(pts, nx, ny, corners, out):
     """The pixels of a rectangle's lattice colours: pts float64 (ny * nx, 3)
     row-major; out float32 (h, w, 3), h = ny - 1 and w = nx - 1 for
     ``corners`` (each pixel the mean of its four corners, in the fixed order
     ((tl + tr) + (bl + br)) / 4, so a pixel is the same whichever rectangle
-    made it), else the points themselves.  Parallel over rows."""
+    made it), else the points themselves.  Serial: ~1 ns a pixel, and callable
+    from any thread (see trace_points)."""
     h, w = out.shape[0], out.shape[1]
-    for y in prange(h):
+    for y in range(h):
         for x in range(w):
             k = y * nx + x
             for ch in range(3):

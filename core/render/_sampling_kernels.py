@@ -79,6 +79,15 @@ def primary_prims(geom, acc, frame, li, lj, owned, chunk, prim_out, counts):
         _prims_worker(geom, acc, frame, li, lj, owned, chunk, w, workers, prim_out, counts[w])
 
 
+def prims_points(geom, acc, frame, li, lj, owned, chunk, prim_out, counts):
+    """``primary_prims``, or its serial worker alone for one worker (as
+    core.render._kernels.trace_points)."""
+    if counts.shape[0] == 1:
+        _prims_worker(geom, acc, frame, li, lj, owned, chunk, 0, 1, prim_out, counts[0])
+    else:
+        primary_prims(geom, acc, frame, li, lj, owned, chunk, prim_out, counts)
+
+
 @njit(**JIT)
 def fill_leaves(col, traced, leaves, bx0, by0):
     """Bilinear interpolation over interpolated squares, in the given order.

@@ -15,19 +15,29 @@ import numpy as np
 from PIL import Image
 
 
+#: zlib level of the PNGs written: 1 encodes a 512 x 512 render 2-3x faster
+#: than Pillow's default 6 (12 against 26 ms on the teapot) for files 10-30 %
+#: larger; the encode is the one serial step of a parallel render's stitch.
+PNG_COMPRESS_LEVEL = 1
+
+
 def to_8bit(rgb: np.ndarray) -> np.ndarray:
-    """uint8 (H, W, 3) of a float (H, W, 3) linear RGB image, clamped to [0, 1]."""
-    a = np.asarray(rgb, dtype=np.float64)
+    """uint8 (H, W, 3) of a float (H, W, 3) linear RGB image, clamped to [0, 1]
+    (in float64, in place on one working copy)."""
+    a = np.array(rgb, dtype=np.float64)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"expected an (H, W, 3) RGB array, got shape {a.shape}")
-    a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0)
-    return np.ascontiguousarray(np.rint(np.clip(a, 0.0, 1.0) * 255.0).astype(np.uint8))
+    np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(a, 0.0, 1.0, out=a)
+    a *= 255.0
+    np.rint(a, out=a)
+    return a.astype(np.uint8)
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
     """The PNG file of a float (H, W, 3) linear RGB image."""
     buf = io.BytesIO()
-    Image.fromarray(to_8bit(rgb), "RGB").save(buf, format="PNG")
+    Image.fromarray(to_8bit(rgb), "RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 

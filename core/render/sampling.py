@@ -133,7 +133,7 @@ class _Tracer:
 
     def colours(self, li, lj, owned):
         """float64 (n, 3) linear RGB of lattice points (li, lj); owned uint8 (n,)."""
-        from core.render._kernels import render_points
+        from core.render._kernels import trace_points
 
         n = len(li)
         rgb = np.zeros((n, 3))
@@ -143,7 +143,7 @@ class _Tracer:
         with _threads_for(n):
             chunk, _, workers = split(n)
             counts = np.zeros((workers, NCOUNTS), np.int64)
-            render_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
+            trace_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
                           np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
                           self.options.max_depth, self.options.ambient, chunk, rgb, counts)
         self.counts += counts.sum(axis=0)
@@ -151,7 +151,7 @@ class _Tracer:
 
     def sources(self, li, lj, owned):
         """int64 (n,) source primitive hit first by each point's eye ray, -1 on a miss."""
-        from core.render._sampling_kernels import primary_prims
+        from core.render._sampling_kernels import prims_points
 
         n = len(li)
         prim = np.full(n, -1, np.int64)
@@ -160,7 +160,7 @@ class _Tracer:
         with _threads_for(n):
             chunk, _, workers = split(n)
             counts = np.zeros((workers, NCOUNTS), np.int64)
-            primary_prims(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
+            prims_points(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
                           np.ascontiguousarray(owned), chunk, prim, counts)
         self.counts += counts.sum(axis=0)
         hit = prim >= 0

@@ -118,9 +118,9 @@ def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: 
     rgb = np.zeros((n_pts, 3))
     counts = np.zeros((workers, NCOUNTS), np.int64)
     # Imported here so that stats, tiling and options load without the traversal kernels.
-    from core.render._kernels import pixel_means, render_points
+    from core.render._kernels import pixel_means, trace_points
 
-    render_points(geom, accel, mats, prim_mat, lights, bg, cf.frame, li, lj, owned,
+    trace_points(geom, accel, mats, prim_mat, lights, bg, cf.frame, li, lj, owned,
                   options.max_depth, options.ambient, chunk, rgb, counts)
 
     pixel_means(rgb, nx, ny, options.sampling == "corners", out)

@@ -76,7 +76,7 @@ class Workers:
         return f"{short}-{RUN_TAG}"
 
     def start(self, name: str, heartbeat_s: float = HEARTBEAT_S) -> None:
-        cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", self.queue,
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--redis", REDIS_URL, "--queue", self.queue,
                "--name", self.name(name), "--heartbeat", str(heartbeat_s)]
         log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)

@@ -1,0 +1,134 @@
+"""Parallel efficiency: how much faster a render or a ray batch runs on N
+threads than on one, on this machine.
+
+``python -m core.bench.parallel [--dir ../shared/spd] [--threads N] [--repeats 5] [--rays 1000000] [--json FILE]``
+
+For every SPD file found (its own 512 x 512 view, ``center`` and ``corners``
+sampling, depth 5) the whole render (``render_image``, what ``adagrid render``
+times as ``trace_s``) is timed on 1 thread and on N (default: every CPU numba
+has) after a warm-up that compiles, in ``repeats`` pairs.  A pair runs 1 and
+N threads alternately ``BEST_OF`` times each and takes each side's fastest
+run: a virtual machine's slow spells (one vCPU lost for a moment, which halves
+a 2-thread run or doubles a 1-thread one) then spoil a pair only if they last
+through all of its runs.  The speedup of a pair is t(1) / t(N); the table
+gives the median over pairs, with efficiency = speedup / N, and every pair.  ``intersect`` and ``occluded`` are timed the same
+way on ``--rays`` eye rays of the teapot's view.  Structure builds are
+outside every timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+SAMPLINGS = ("center", "corners")
+
+
+#: Runs of each side of a pair, alternating; a side's time is its fastest.
+BEST_OF = 3
+
+
+def paired_speedups(run, threads: int, repeats: int) -> list[float]:
+    """t(1) / t(threads) of ``run()`` for ``repeats`` pairs (module doc)."""
+    from core.render.tiles import num_threads
+
+    ratios = []
+    for _ in range(repeats):
+        took = {1: math.inf, threads: math.inf}
+        for _ in range(BEST_OF):
+            for n in (1, threads):
+                with num_threads(n):
+                    t0 = time.perf_counter()
+                    run()
+                    took[n] = min(took[n], time.perf_counter() - t0)
+        ratios.append(took[1] / took[threads])
+    return ratios
+
+
+def _row(what: str, ratios: list[float], threads: int) -> dict:
+    median = statistics.median(ratios)
+    return {"what": what, "threads": threads, "speedup": median, "efficiency": median / threads,
+            "pairs": [round(r, 3) for r in ratios]}
+
+
+def render_rows(name: str, scene, structure, threads: int, repeats: int) -> list[dict]:
+    """One row per sampling: the whole render of the scene's own view."""
+    from core.render.options import RenderOptions
+    from core.render.tiles import render_image, scene_camera
+
+    rows = []
+    camera = scene_camera(scene)
+    for sampling in SAMPLINGS:
+        opts = RenderOptions(sampling=sampling)
+        render_image(scene, structure, camera.with_size(16, 16), opts)  # compile / load the kernels
+        ratios = paired_speedups(lambda: render_image(scene, structure, camera, opts), threads, repeats)
+        rows.append(_row(f"render {name} {camera.width}x{camera.height} {sampling}", ratios, threads))
+    return rows
+
+
+def query_rows(scene, structure, n_rays: int, threads: int, repeats: int) -> list[dict]:
+    """intersect and occluded on n_rays eye rays of the scene's view (a square
+    lattice of about n_rays points)."""
+    from core.accel.query import intersect, occluded
+    from core.render.camera import eye_rays
+    from core.render.tiles import scene_camera
+
+    side = max(2, int(math.isqrt(n_rays)))
+    o, d, tmin = eye_rays(scene_camera(scene).with_size(side, side), "center")
+    intersect(scene, structure, o[:64], d[:64], tmin[:64])
+    occluded(scene, structure, o[:64], d[:64], tmin[:64])
+    return [
+        _row(f"intersect {len(o):,} rays", paired_speedups(lambda: intersect(scene, structure, o, d, tmin), threads, repeats), threads),
+        _row(f"occluded {len(o):,} rays", paired_speedups(lambda: occluded(scene, structure, o, d, tmin), threads, repeats), threads),
+    ]
+
+
+def markdown(rows: list[dict]) -> str:
+    out = ["| work | threads | speedup (median) | efficiency | pairs |", "| --- | --- | --- | --- | --- |"]
+    out += [f"| {r['what']} | {r['threads']} | {r['speedup']:.2f}x | {r['efficiency']:.2f} | "
+            + ", ".join(f"{p:.2f}" for p in r["pairs"]) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    import numba
+
+    from core.accel.structure import build_accel
+    from core.scene.io import load_scene
+
+    ap = argparse.ArgumentParser(prog="python -m core.bench.parallel", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dir", default="../shared/spd", help="folder of SPD .nff files (default ../shared/spd)")
+    ap.add_argument("--scenes", default=None, help="comma-separated names (default: every .nff there)")
+    ap.add_argument("--threads", type=int, default=numba.config.NUMBA_NUM_THREADS,
+                    help="threads to compare with one (default: every CPU numba has)")
+    ap.add_argument("--repeats", type=int, default=5, help="alternating 1-thread / N-thread pairs (default 5)")
+    ap.add_argument("--rays", type=int, default=1_000_000, help="rays of the intersect/occluded batches (default 1e6)")
+    ap.add_argument("--accel", default="adaptive")
+    ap.add_argument("--json", default=None, metavar="FILE", help="also write the rows as JSON")
+    args = ap.parse_args(argv)
+    if args.threads < 2:
+        print("parallel: this machine gives numba one thread; nothing to compare", file=sys.stderr)
+        return 2
+    folder = Path(args.dir)
+    names = args.scenes.split(",") if args.scenes else sorted(p.stem for p in folder.glob("*.nff"))
+    rows = []
+    for name in names:
+        scene = load_scene(folder / f"{name}.nff")
+        structure = build_accel(scene, args.accel)
+        rows += render_rows(name, scene, structure, args.threads, args.repeats)
+        if name == "teapot" or (name == names[-1] and not any(r["what"].startswith("intersect") for r in rows)):
+            rows += query_rows(scene, structure, args.rays, args.threads, args.repeats)
+        print(f"  {name}: done", file=sys.stderr, flush=True)
+    print(markdown(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

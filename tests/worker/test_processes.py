@@ -1,0 +1,60 @@
+"""``adagrid worker --processes N``: N RQ workers from one command, each on
+its share of the cores, that stop with the first one, even when it is killed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+
+from tests.worker.conftest import REDIS_URL, RUN_TAG, WORKER_START_S, drop_keys
+
+
+def _names(redis, queue: str) -> set[str]:
+    from rq import Queue, Worker
+
+    return {w.name for w in Worker.all(queue=Queue(queue, connection=redis))}
+
+
+def _wait(predicate, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def test_processes_start_named_workers_that_die_with_the_first(redis_db):
+    queue = f"procs-{RUN_TAG}-{uuid.uuid4().hex[:6]}"
+    name = f"p-{RUN_TAG}"
+    log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
+    parent = subprocess.Popen([sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", queue,
+                               "--name", name, "--processes", "2", "--threads", "1", "--heartbeat", "0.25"],
+                              stdout=log, stderr=subprocess.STDOUT)
+    try:
+        assert _wait(lambda: _names(redis_db, queue) == {name, f"{name}-1"}, WORKER_START_S), _names(redis_db, queue)
+        children = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True).stdout.split()
+        assert len(children) == 1, children
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        child = int(children[0])
+
+        def gone() -> bool:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                return True
+            # a zombie (not yet reaped by init) is gone too
+            with open(f"/proc/{child}/stat") as f:
+                return f.read().split(")")[-1].split()[0] == "Z"
+
+        assert _wait(gone, 10), "the second worker outlived the killed first one"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait(10)
+        drop_keys(redis_db, f"rq:*{queue}*", f"rq:worker:{name}*")
