@@ -142,6 +142,13 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
             if "skipped" in errors:
                 progress.note(f"error curves: skipped: {errors['skipped']}")
 
+        from core.accel.structure import build_accel
+        from core.bench import parallel
+
+        parallel_rows = {"skipped": "--render-size 0"} if not cfg["render_size"] else parallel.bench_section(
+            {name: (scene, build_accel(scene, "adaptive")) for name, (scene, _) in loaded.items()},
+            cfg["render_size"], cfg["repeats"])
+
         scaling = None
         if sizes:
             scaling = sc.run_scaling(sizes, size=cfg["scaling_size"], repeats=cfg["repeats"], progress=progress)
@@ -156,6 +163,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
         "tuned": tuned,
         "scenes": tables,
         "scaling": scaling,
+        "parallel": parallel_rows,
         "targets": report.targets(tables, threads=args.threads),
         "error_curves": errors,
         "plots": [],
@@ -169,6 +177,8 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
         for t in tables:
             print(report.scene_markdown(t, args.threads))
         print(report.targets_markdown(result["targets"]))
+        if "rows" in parallel_rows:
+            print(parallel.markdown(parallel_rows["rows"]))
         if scaling:
             print(report.scaling_markdown(scaling))
         print(f"wrote {paths['markdown']}, {paths['json']}" +

@@ -88,6 +88,28 @@ def query_rows(scene, structure, n_rays: int, threads: int, repeats: int) -> lis
     ]
 
 
+def bench_section(loaded: dict, size: int, repeats: int) -> dict:
+    """``adagrid bench``'s parallel-efficiency rows: each bench scene's corners
+    render at ``size`` pixels, 1 thread against all of numba's; ``{"rows"}``,
+    or ``{"skipped": why}`` on a machine that gives numba one thread."""
+    import numba
+
+    from core.render.options import RenderOptions
+    from core.render.tiles import render_image, scene_camera
+
+    threads = numba.config.NUMBA_NUM_THREADS
+    if threads < 2:
+        return {"skipped": "numba has one thread on this machine"}
+    rows = []
+    opts = RenderOptions(sampling="corners")
+    for name, (scene, structure) in loaded.items():
+        camera = scene_camera(scene).with_size(size, size)
+        render_image(scene, structure, camera.with_size(16, 16), opts)
+        ratios = paired_speedups(lambda: render_image(scene, structure, camera, opts), threads, repeats)
+        rows.append(_row(f"render {name} {size}x{size} corners", ratios, threads))
+    return {"rows": rows}
+
+
 def markdown(rows: list[dict]) -> str:
     out = ["| work | threads | speedup (median) | efficiency | pairs |", "| --- | --- | --- | --- | --- |"]
     out += [f"| {r['what']} | {r['threads']} | {r['speedup']:.2f}x | {r['efficiency']:.2f} | "

@@ -187,6 +187,12 @@ def markdown(result: dict) -> str:
         out.append(scene_markdown(t, cfg["threads"]))
     out.append("## Targets\n")
     out.append(targets_markdown(result.get("targets", [])))
+    if result.get("parallel"):
+        from core.bench.parallel import markdown as parallel_markdown
+
+        out.append("## Parallel efficiency\n")
+        par = result["parallel"]
+        out.append((f"Skipped: {par['skipped']}" if "skipped" in par else parallel_markdown(par["rows"])) + "\n")
     if result.get("scaling"):
         out.append("## Scaling\n")
         out.append(scaling_markdown(result["scaling"]))

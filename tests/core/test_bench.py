@@ -11,6 +11,7 @@ import json
 import math
 import sys
 
+import numba
 import numpy as np
 import pytest
 
@@ -329,6 +330,17 @@ def test_quick_bench_wiring_writes_schema_tables_and_plots(tmp_path, monkeypatch
     for label, _, _ in compare.comparators():
         assert f"| {label} |" in md
     assert "## Targets" in md and "## Scaling" in md and "Fitted growth exponents" in md
+    # parallel efficiency: one row per scene, 1 thread against all of numba's
+    par = doc["parallel"]
+    if numba.config.NUMBA_NUM_THREADS > 1:
+        size = doc["config"]["render_size"]
+        assert [r["what"] for r in par["rows"]] == [f"render {n} {size}x{size} corners" for n in ("tetra", "sphereflake")]
+        for r in par["rows"]:
+            assert len(r["pairs"]) == doc["config"]["repeats"] and r["speedup"] > 0
+            assert r["efficiency"] == r["speedup"] / r["threads"]
+        assert "## Parallel efficiency" in md and f"| render tetra {size}x{size} corners |" in md
+    else:
+        assert "skipped" in par
     ec = doc["error_curves"]
     assert set(ec["scenes"]) == {"tetra", "sphereflake"} and "## Error against run time" in md
     for name, sec in ec["scenes"].items():

@@ -154,6 +154,23 @@ def test_results_do_not_depend_on_the_batch(small):
     assert t3.shape == (0,) and p3.shape == (0,)
 
 
+def test_results_and_counters_do_not_depend_on_the_thread_count(small):
+    """One thread runs the serial worker, two the parallel kernel (core._parallel)."""
+    from core.render.tiles import num_threads
+
+    scene, st_ = small
+    o, d = random_rays(np.random.default_rng(3), scene.bounds(), 5000)
+    got = []
+    for threads in (1, 2):
+        c = np.zeros(NSTATS, np.int64)
+        with num_threads(threads):
+            t, p = intersect_prims(scene, st_, o, d, counters=c)
+            blocked = occluded(scene, st_, o, d, counters=c)
+        got.append((t, p, blocked, c))
+    for a, b in zip(*got):
+        assert np.array_equal(a, b)
+
+
 @pytest.mark.parametrize(
     "o,d,kw,match",
     [

@@ -358,6 +358,31 @@ def test_threads_do_not_change_the_result(scene, regular):
     assert st1 == st2
 
 
+@pytest.mark.parametrize("sampling", ["center", "corners"])
+def test_bands_of_rows_equal_stitched_tiles_on_any_thread_count(scene, regular, sampling, monkeypatch):
+    """render_image traces bands of whole rows (several parallel regions when
+    BAND_POINTS is small); that image and its stats equal the tiles of
+    render_tile stitched and merged, each tile traced on one thread (the
+    serial worker) or two (the parallel kernel)."""
+    import core.render.tiles as tiles
+    from core.render.stats import empty_stats, merge_stats
+    from core.render.tiles import num_threads, tile_rects
+
+    camera = scene.camera.with_size(37, 29)
+    options = RenderOptions(sampling=sampling)
+    monkeypatch.setattr(tiles, "BAND_POINTS", 200)  # bands of 5 rows
+    banded, st_banded = render_image(scene, regular, camera, options)
+    for threads in (1, 2):
+        stitched, st = np.zeros_like(banded), empty_stats()
+        with num_threads(threads):
+            for x0, y0, x1, y1 in tile_rects(37, 29, 8):
+                rgb, s = render_tile(scene, regular, camera, x0, y0, x1, y1, options)
+                stitched[y0:y1, x0:x1] = rgb
+                st = merge_stats(st, s)
+        np.testing.assert_array_equal(stitched, banded, err_msg=f"{threads} thread(s)")
+        assert st == st_banded, f"{threads} thread(s)"
+
+
 def test_render_tile_rejects_bad_rectangles_and_foreign_structures(scene, regular):
     for rect in ((0, 0, 0, 5), (3, 0, 2, 5), (0, 0, 24, 5), (-1, 0, 4, 4)):
         with pytest.raises(AdagridError, match="tile"):

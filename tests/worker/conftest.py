@@ -76,8 +76,10 @@ class Workers:
         return f"{short}-{RUN_TAG}"
 
     def start(self, name: str, heartbeat_s: float = HEARTBEAT_S) -> None:
-        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--redis", REDIS_URL, "--queue", self.queue,
-               "--name", self.name(name), "--heartbeat", str(heartbeat_s)]
+        # One process on one thread each: two test workers share the 2 cores, and
+        # the tests' names are the RQ names.
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--threads", "1", "--redis", REDIS_URL,
+               "--queue", self.queue, "--name", self.name(name), "--heartbeat", str(heartbeat_s)]
         log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
 

@@ -141,7 +141,7 @@ def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, wor
     write_nff(sphereflake(2), buf)
     data = buf.getvalue().encode()
     sid = upload(client, data)
-    body = {"accel": {"kind": "brute"}, "tile_size": 16, "camera": {"width": 96, "height": 96}}
+    body = {"accel": {"kind": "brute"}, "tile_size": 16, "camera": {"width": 128, "height": 128}}
     rid = client.post(f"/v1/scenes/{sid}/renders", json=body, headers=KEY_A).json()["render_id"]
     lease = f"{PREFIX}render:{rid}:lease:"
 
@@ -162,11 +162,11 @@ def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, wor
 
     final = wait_done(client, rid, headers=KEY_A, timeout=120)
     assert final["status"] == "done", final
-    assert final["tiles_done"] == final["tiles_total"] == 36
+    assert final["tiles_done"] == final["tiles_total"] == 64
     if not was_done:  # the usual case: the kill caught the tile half traced, so the watchdog re-ran it
         assert int(redis_db.hget(f"{PREFIX}render:{rid}:attempts", victim) or 0) >= 1
     scene = load_scene_bytes(data, "scene.nff")
-    cam = scene.camera.with_size(96, 96)
+    cam = scene.camera.with_size(128, 128)
     got = client.get(f"/v1/renders/{rid}/image.png", headers=KEY_A).content
     assert got == reference(data, "brute", cam)
 
