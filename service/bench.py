@@ -65,14 +65,14 @@ def main(argv=None) -> int:
                 body = {"sampling": sampling, "tile_size": args.tile}
                 for n, c in clients.items():
                     _render(c, sids[n], body)  # build the structure, compile the kernels
-                ratios = []
+                pairs = []
                 for _ in range(args.repeats):
                     took = {n: math.inf for n in clients}
                     for _ in range(BEST_OF):
                         for n, c in clients.items():
                             took[n] = min(took[n], _render(c, sids[n], body))
-                    ratios.append(took[1] / took[args.threads])
-                rows.append(_row(f"embedded service {name} {sampling}, {args.tile}px tiles", ratios, args.threads))
+                    pairs.append((took[1], took[args.threads]))
+                rows.append(_row(f"embedded service {name} {sampling}, {args.tile}px tiles", pairs, args.threads))
                 print(f"  {name} {sampling}: done", file=sys.stderr, flush=True)
     finally:
         for c in clients.values():

@@ -39,7 +39,6 @@ from core.accel._grid_build import (
 )
 from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
 from core.accel.params import flag, number, whole
-from core.errors import AdagridError
 
 #: Default cap on the voxels of all grids together (the regular grid's cap on its one grid).
 DEFAULT_MAX_CELLS = MAX_CELLS

@@ -33,8 +33,8 @@ SAMPLINGS = ("center", "corners")
 BEST_OF = 3
 
 
-def paired_speedups(run, threads: int, repeats: int) -> list[float]:
-    """t(1) / t(threads) of ``run()`` for ``repeats`` pairs (module doc)."""
+def paired_speedups(run, threads: int, repeats: int) -> list[tuple[float, float]]:
+    """(t(1), t(threads)) of ``run()`` for ``repeats`` pairs (module doc)."""
     from core.render.tiles import num_threads
 
     ratios = []
@@ -46,14 +46,19 @@ def paired_speedups(run, threads: int, repeats: int) -> list[float]:
                     t0 = time.perf_counter()
                     run()
                     took[n] = min(took[n], time.perf_counter() - t0)
-        ratios.append(took[1] / took[threads])
+        ratios.append((took[1], took[threads]))
     return ratios
 
 
-def _row(what: str, ratios: list[float], threads: int) -> dict:
+def _row(what: str, pairs: list[tuple[float, float]], threads: int) -> dict:
+    """A table row from (t(1), t(N)) pairs: the median speedup, and "best",
+    the fastest 1-thread run over the fastest N-thread run of all pairs (what
+    the machine can do when nothing takes a core away)."""
+    ratios = [a / b for a, b in pairs]
     median = statistics.median(ratios)
+    best = min(a for a, _ in pairs) / min(b for _, b in pairs)
     return {"what": what, "threads": threads, "speedup": median, "efficiency": median / threads,
-            "pairs": [round(r, 3) for r in ratios]}
+            "best": best, "pairs": [round(r, 3) for r in ratios]}
 
 
 def render_rows(name: str, scene, structure, threads: int, repeats: int) -> list[dict]:
@@ -111,8 +116,8 @@ def bench_section(loaded: dict, size: int, repeats: int) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
-    out = ["| work | threads | speedup (median) | efficiency | pairs |", "| --- | --- | --- | --- | --- |"]
-    out += [f"| {r['what']} | {r['threads']} | {r['speedup']:.2f}x | {r['efficiency']:.2f} | "
+    out = ["| work | threads | speedup (median) | efficiency | best | pairs |", "| --- | --- | --- | --- | --- | --- |"]
+    out += [f"| {r['what']} | {r['threads']} | {r['speedup']:.2f}x | {r['efficiency']:.2f} | {r['best']:.2f}x | "
             + ", ".join(f"{p:.2f}" for p in r["pairs"]) + " |" for r in rows]
     return "\n".join(out)
 
@@ -120,32 +125,27 @@ def markdown(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     import numba
 
-    from core.accel.structure import build_accel
-    from core.scene.io import load_scene
+    from core.bench.spd import add_scene_arguments, each_scene
 
     ap = argparse.ArgumentParser(prog="python -m core.bench.parallel", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--dir", default="../shared/spd", help="folder of SPD .nff files (default ../shared/spd)")
-    ap.add_argument("--scenes", default=None, help="comma-separated names (default: every .nff there)")
+    add_scene_arguments(ap)
     ap.add_argument("--threads", type=int, default=numba.config.NUMBA_NUM_THREADS,
                     help="threads to compare with one (default: every CPU numba has)")
     ap.add_argument("--repeats", type=int, default=5, help="alternating 1-thread / N-thread pairs (default 5)")
     ap.add_argument("--rays", type=int, default=1_000_000, help="rays of the intersect/occluded batches (default 1e6)")
-    ap.add_argument("--accel", default="adaptive")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     if args.threads < 2:
         print("parallel: this machine gives numba one thread; nothing to compare", file=sys.stderr)
         return 2
-    folder = Path(args.dir)
-    names = args.scenes.split(",") if args.scenes else sorted(p.stem for p in folder.glob("*.nff"))
-    rows = []
-    for name in names:
-        scene = load_scene(folder / f"{name}.nff")
-        structure = build_accel(scene, args.accel)
+    rows, queried = [], False
+    for name, scene, structure in each_scene(args):
         rows += render_rows(name, scene, structure, args.threads, args.repeats)
-        if name == "teapot" or (name == names[-1] and not any(r["what"].startswith("intersect") for r in rows)):
+        if name == "teapot":  # the batch queries on the teapot's view
             rows += query_rows(scene, structure, args.rays, args.threads, args.repeats)
-        print(f"  {name}: done", file=sys.stderr, flush=True)
+            queried = True
+    if not queried:
+        print("parallel: no teapot.nff, so no intersect/occluded rows", file=sys.stderr)
     print(markdown(rows))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")

@@ -128,26 +128,36 @@ def report(rows: dict) -> str:
     return "\n".join(out)
 
 
-def main(argv=None) -> int:
+def add_scene_arguments(ap) -> None:
+    """The options of a command over the SPD files of a folder (``each_scene``)."""
+    ap.add_argument("--dir", default="../shared/spd", help="folder of SPD .nff files (default ../shared/spd)")
+    ap.add_argument("--scenes", default=None, help="comma-separated names (default: every .nff there)")
+    ap.add_argument("--accel", default="adaptive", help="structure to trace with (default adaptive)")
+
+
+def each_scene(args):
+    """``(name, scene, structure)`` for every SPD file ``args`` names
+    (add_scene_arguments), built with ``args.accel``, reporting each done on
+    stderr.  SystemExit naming the folder when it holds none."""
     from core.accel.structure import build_accel
     from core.scene.io import load_scene
 
-    ap = argparse.ArgumentParser(prog="python -m core.bench.spd", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--dir", default="../shared/spd", help="folder of SPD .nff files (default ../shared/spd)")
-    ap.add_argument("--scenes", default=None, help="comma-separated names (default: every .nff there)")
-    ap.add_argument("--accel", default="adaptive", help="structure to trace with (counts do not depend on it)")
-    ap.add_argument("--json", default=None, metavar="FILE", help="also write the counts as JSON")
-    args = ap.parse_args(argv)
     folder = Path(args.dir)
     names = args.scenes.split(",") if args.scenes else sorted(p.stem for p in folder.glob("*.nff"))
     if not names:
-        print(f"no .nff files in {folder}", file=sys.stderr)
-        return 2
-    rows = {}
+        raise SystemExit(f"no .nff files in {folder}: give --dir the folder of the SPD files")
     for name in names:
         scene = load_scene(folder / f"{name}.nff")
-        rows[name] = counts(scene, build_accel(scene, args.accel))
+        yield name, scene, build_accel(scene, args.accel)
         print(f"  {name}: done", file=sys.stderr, flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m core.bench.spd", description=__doc__.split("\n\n")[0])
+    add_scene_arguments(ap)  # (the counts do not depend on --accel)
+    ap.add_argument("--json", default=None, metavar="FILE", help="also write the counts as JSON")
+    args = ap.parse_args(argv)
+    rows = {name: counts(scene, structure) for name, scene, structure in each_scene(args)}
     print(f"SPD conformance ({CONFORMANCE}):\n")
     print(report(rows))
     if args.json:

@@ -337,7 +337,7 @@ def test_quick_bench_wiring_writes_schema_tables_and_plots(tmp_path, monkeypatch
         assert [r["what"] for r in par["rows"]] == [f"render {n} {size}x{size} corners" for n in ("tetra", "sphereflake")]
         for r in par["rows"]:
             assert len(r["pairs"]) == doc["config"]["repeats"] and r["speedup"] > 0
-            assert r["efficiency"] == r["speedup"] / r["threads"]
+            assert r["efficiency"] == r["speedup"] / r["threads"] and r["best"] > 0
         assert "## Parallel efficiency" in md and f"| render tetra {size}x{size} corners |" in md
     else:
         assert "skipped" in par

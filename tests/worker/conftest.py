@@ -41,6 +41,16 @@ def _redis_or_skip():
     return r
 
 
+def wait_for(predicate, within_s: float, every_s: float = 0.02) -> bool:
+    """Poll ``predicate`` until it holds (True) or ``within_s`` passes (False)."""
+    deadline = time.monotonic() + within_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(every_s)
+    return True
+
+
 def drop_keys(redis, *patterns: str) -> None:
     """Delete the keys matching ``patterns`` (glob), e.g. this run's
     ``RUN_PREFIX + "*"``; nobody else's."""

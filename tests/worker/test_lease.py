@@ -9,20 +9,11 @@ from types import SimpleNamespace
 
 from rq.utils import utcparse
 
-from tests.worker.conftest import RUN_PREFIX, RUN_TAG, _redis_or_skip, drop_keys
+from tests.worker.conftest import RUN_PREFIX, RUN_TAG, _redis_or_skip, drop_keys, wait_for
 from worker.lease import Heartbeat, LeaseKeeper
 
 
 LEASE_S = 3.0  #: long enough that a loaded machine's scheduling delays (~1 s) do not lapse a lease
-
-
-def _wait(predicate, within_s: float) -> bool:
-    deadline = time.monotonic() + within_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def test_a_lease_taken_without_a_hold_block_is_renewed_until_released():
@@ -49,7 +40,7 @@ def test_a_lease_taken_without_a_hold_block_is_renewed_until_released():
         keeper.release(a)
         keeper.release_prefix(f"{RUN_PREFIX}lease:")
         assert keeper.held() == []
-        assert _wait(lambda: redis.exists(a, b) == 0, 2 * LEASE_S), "released leases must lapse within lease_s"
+        assert wait_for(lambda: redis.exists(a, b) == 0, 2 * LEASE_S), "released leases must lapse within lease_s"
     finally:
         keeper.release_prefix(f"{RUN_PREFIX}lease:")
         drop_keys(redis, f"{RUN_PREFIX}lease:*")

@@ -7,25 +7,15 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import uuid
 
-from tests.worker.conftest import REDIS_URL, RUN_TAG, WORKER_START_S, drop_keys
+from tests.worker.conftest import REDIS_URL, RUN_TAG, WORKER_START_S, drop_keys, wait_for
 
 
 def _names(redis, queue: str) -> set[str]:
     from rq import Queue, Worker
 
     return {w.name for w in Worker.all(queue=Queue(queue, connection=redis))}
-
-
-def _wait(predicate, within_s: float) -> bool:
-    deadline = time.monotonic() + within_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.1)
-    return True
 
 
 def test_processes_start_named_workers_that_die_with_the_first(redis_db):
@@ -36,7 +26,7 @@ def test_processes_start_named_workers_that_die_with_the_first(redis_db):
                                "--name", name, "--processes", "2", "--threads", "1", "--heartbeat", "0.25"],
                               stdout=log, stderr=subprocess.STDOUT)
     try:
-        assert _wait(lambda: _names(redis_db, queue) == {name, f"{name}-1"}, WORKER_START_S), _names(redis_db, queue)
+        assert wait_for(lambda: _names(redis_db, queue) == {name, f"{name}-1"}, WORKER_START_S), _names(redis_db, queue)
         children = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True).stdout.split()
         assert len(children) == 1, children
         parent.send_signal(signal.SIGKILL)
@@ -52,7 +42,7 @@ def test_processes_start_named_workers_that_die_with_the_first(redis_db):
             with open(f"/proc/{child}/stat") as f:
                 return f.read().split(")")[-1].split()[0] == "Z"
 
-        assert _wait(gone, 10), "the second worker outlived the killed first one"
+        assert wait_for(gone, 10), "the second worker outlived the killed first one"
     finally:
         if parent.poll() is None:
             parent.kill()
