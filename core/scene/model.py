@@ -19,6 +19,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from core.errors import AdagridError
+
 # Kinds of source primitives, as stored in Scene.source_kind.
 SOURCE_TRIANGLE = 0  #: a 3-vertex polygon (NFF ``p`` with 3 vertices, a mesh face)
 SOURCE_POLYGON = 1  #: a planar polygon with more than 3 vertices, triangulated
@@ -26,6 +28,13 @@ SOURCE_PATCH = 2  #: a polygonal patch with vertex normals (NFF ``pp``)
 SOURCE_SPHERE = 3
 SOURCE_CONE = 4
 SOURCE_KIND_NAMES = ("triangle", "polygon", "patch", "sphere", "cone")
+
+#: Largest magnitude of any coordinate, radius or light position a scene may
+#: hold.  The tracer multiplies up to four coordinates together (a triangle's
+#: normal is a cross product of edges, normalised through its squared length),
+#: so past ~1e77 float64 overflows; renders measured right up to 1e75 and
+#: shaded wrongly at 1e80.  1e60 keeps a margin of 10^60 below the overflow.
+MAX_COORD = 1e60
 
 # Columns of Scene.materials.
 MAT_R, MAT_G, MAT_B, MAT_KD, MAT_KS, MAT_SHINE, MAT_T, MAT_IOR = range(8)
@@ -193,6 +202,11 @@ class Scene:
         for name in ("tri_vertices", "tri_normals", "spheres", "cones", "materials", "lights", "background"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"invalid scene: {name} holds NaN or Inf")
+        for name in ("tri_vertices", "spheres", "cones", "lights"):
+            a = getattr(self, name)
+            if a.size and float(np.abs(a).max()) > MAX_COORD:
+                raise AdagridError(f"invalid scene: {name} holds a number beyond +-{MAX_COORD:g}, where the "
+                                   "tracer's products of coordinates overflow; scale the scene down")
 
     # -- sizes ---------------------------------------------------------------
     @property

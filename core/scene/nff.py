@@ -42,7 +42,7 @@ import numpy as np
 
 from core.errors import AdagridError, LimitError, SceneError
 from core.scene.model import (
-    SOURCE_CONE, SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE, Camera, Scene,
+    MAX_COORD, SOURCE_CONE, SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE, Camera, Scene,
 )
 from core.scene.triangulate import triangle_is_degenerate, triangulate_many
 
@@ -125,11 +125,15 @@ class _Reader:
             expect = " or ".join(str(c) for c in counts)
             kind = "missing numbers" if len(vals) < min(counts) else "extra numbers"
             raise self.error(lineno, entity, f"{kind}{what}: expected {expect}, found {len(vals)}")
-        s = math.fsum(vals) if vals else 0.0
-        if s - s != 0.0:
+        # One C-level pass for the usual line: the sum is inf or nan when any
+        # value is, and past MAX_COORD when any value might be.
+        if not sum(map(abs, vals)) <= MAX_COORD:
             for x in vals:
                 if not math.isfinite(x):
                     raise self.error(lineno, entity, f"{x!r} is not a finite number{what}")
+                if abs(x) > MAX_COORD:
+                    raise self.error(lineno, entity, f"{x!r} is beyond +-{MAX_COORD:g}{what}, where the tracer's "
+                                                     "products of coordinates overflow; scale the scene down")
         return vals
 
     def material(self) -> int:

@@ -167,6 +167,11 @@ ERRORS = [
     ("s 0 0 zero 1\n", 1, "s (sphere)", ["'zero' is not a number"]),
     ("s 0 nan 0 1\n", 1, "s (sphere)", ["nan", "not a finite number"]),
     ("s 0 0 0 inf\n", 1, "s (sphere)", ["inf", "not a finite number"]),
+    # magnitudes whose products overflow float64 (core.scene.model.MAX_COORD)
+    ("s 1e308 1e308 1e308 1\n", 1, "s (sphere)", ["1e+308", "beyond", "scale the scene down"]),
+    ("s 0 0 0 1\nl 1e308 1e308 1\n", 2, "l (light)", ["1e+308", "beyond"]),
+    ("s 0 0 0 1e308\n", 1, "s (sphere)", ["1e+308", "beyond"]),
+    ("p 3\n0 0 0\n1e70 0 0\n0 1 0\n", 3, "p (polygon)", ["1e+70", "beyond", "vertex 2 of 3"]),
     ("\n\ns 1 1 1 0\n", 3, "s (sphere)", ["radius is 0"]),
     ("c\n0 0 0 1\n0 0 0 2\n", 1, "c (cone)", ["base and apex coincide"]),
     ("c\n0 0 0 0\n0 0 1 0\n", 1, "c (cone)", ["both radii are 0"]),
@@ -276,7 +281,7 @@ def test_round_trip_keeps_every_entity_and_the_hash():
 
 
 def test_write_to_path_and_exact_floats(tmp_path):
-    a = read_nff("s 0.1 0.2 0.30000000000000004 1e-300\ns 1e300 -2.5e-7 3 1\n")
+    a = read_nff("s 0.1 0.2 0.30000000000000004 1e-300\ns 1.2345678901234567e59 -2.5e-7 3 1\n")
     write_nff(a, tmp_path / "out.nff")
     b = read_nff(tmp_path / "out.nff")
     assert b.spheres.tobytes() == a.spheres.tobytes()

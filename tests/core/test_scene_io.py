@@ -82,3 +82,15 @@ def test_same_scene_through_load_scene_and_read_nff(tmp_path):
     path = tmp_path / "a.nff"
     path.write_text(NFF)
     assert load_scene(path).content_hash() == read_nff(NFF).content_hash()
+
+
+def test_scenes_beyond_max_coord_are_refused_whatever_their_reader():
+    """The bound holds for every scene, not only NFF text: core.scene.model.MAX_COORD."""
+    from core.errors import AdagridError
+    from core.scene.model import MAX_COORD, Scene
+
+    Scene.from_arrays(spheres=[[MAX_COORD, 0, 0, 1]])  # at the bound: fine
+    for kw in ({"spheres": [[0, 0, 0, 1e70]]}, {"tri_vertices": [[[0, 0, 0], [1e70, 0, 0], [0, 1, 0]]]},
+               {"spheres": [[0, 0, 0, 1]], "lights": [[1e308, 0, 0, 1, 1, 1]]}):
+        with pytest.raises(AdagridError, match="scale the scene down"):
+            Scene.from_arrays(**kw)

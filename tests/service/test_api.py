@@ -70,6 +70,16 @@ def test_malformed_scene_is_422_naming_the_line(client):
     assert f"bad.nff:{line}" in body["detail"]["message"]
 
 
+@pytest.mark.parametrize("line", [b"s 1e308 1e308 1e308 1", b"l 1e308 1e308 1", b"s 0 0 0 1e308"])
+def test_unrepresentable_magnitudes_are_422_naming_the_line_not_500(client, line):
+    """Numbers whose products overflow float64 (core.scene.model.MAX_COORD)
+    are refused at upload, with their line, before anything is stored."""
+    bad = SCENE + line + b"\n"
+    body = assert_error(upload(client, bad, "big.nff"), 422, "scene_error")
+    assert body["detail"]["line"] == len(bad.splitlines()) and "beyond" in body["detail"]["message"]
+    assert client.app.state.store._scenes == {}
+
+
 def test_unknown_scene_and_render_are_404_json(client):
     assert_error(client.get("/v1/scenes/nope"), 404, "not_found")
     assert_error(client.get("/v1/renders/nope"), 404, "not_found")
