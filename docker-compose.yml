@@ -38,6 +38,8 @@ services:
     command: ["uvicorn", "--factory", "service.main:create_app", "--host", "0.0.0.0", "--port", "8000"]
     ports:
       - "${ADAGRID_PORT:-8000}:8000"
+    # Readiness: /v1/health is 503 while Redis or every worker is out of reach
+    # (nothing could render); /v1/live is 200 while the process serves.
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/v1/health', timeout=3)"]
       interval: 10s

@@ -7,9 +7,11 @@ from __future__ import annotations
 import logging
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI, HTTPException, Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+from starlette.routing import compile_path
 
 from core.errors import AdagridError, LimitError, SceneError
 from service.api.routes import health, renders, scenes
@@ -38,8 +40,19 @@ def make_backend(settings: Settings):
     return store, EmbeddedExecutor(store, settings)
 
 
-def _error(status: int, error: str, detail) -> JSONResponse:
-    return JSONResponse({"error": error, "detail": detail}, status_code=status)
+def _error(status: int, error: str, detail, headers=None) -> JSONResponse:
+    return JSONResponse({"error": error, "detail": detail}, status_code=status, headers=headers)
+
+
+def _allowed(app, path: str) -> list[str]:
+    """Every method the API serves at ``path``, from its OpenAPI paths.
+    Starlette's 405 names the methods of the first route that matched the path
+    only (GET for /v1/renders/{id}, which DELETE serves too)."""
+    methods = set()
+    for template, item in app.openapi()["paths"].items():
+        if compile_path(template)[0].match(path):
+            methods |= {m.upper() for m in item if m in ("get", "put", "post", "delete", "patch", "head", "options")}
+    return sorted(methods)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -64,9 +77,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (scenes, renders, health):
         app.include_router(module.router)
 
+    # Starlette's own exception, which FastAPI's subclasses: so the router's 404
+    # and 405 and the multipart parser's 400 come out as JSON too.
     @app.exception_handler(HTTPException)
     async def http_error(request: Request, err: HTTPException):
-        return _error(err.status_code, _HTTP_ERRORS.get(err.status_code, "error"), err.detail)
+        headers = dict(err.headers or {})
+        detail = err.detail
+        if err.status_code == 404 and detail == "Not Found":
+            detail = f"no route {request.url.path}: the API is under /v1 (see /docs)"
+        if err.status_code == 405:
+            allowed = _allowed(app, request.url.path)
+            headers["Allow"] = ", ".join(allowed)
+            detail = f"{request.method} is not served at {request.url.path}; use {' or '.join(allowed)}"
+        return _error(err.status_code, _HTTP_ERRORS.get(err.status_code, "error"), detail, headers or None)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, err: RequestValidationError):

@@ -8,6 +8,7 @@ import json
 from pathlib import PurePath
 
 from fastapi import HTTPException, Request
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from core.errors import LimitError
 
@@ -34,7 +35,11 @@ async def read_upload(request: Request, max_bytes: int, filename: str | None) ->
         async def replay():
             return {"type": "http.request", "body": body, "more_body": False}
 
-        form = await Request(request.scope, replay).form(max_part_size=max_bytes + 1)
+        try:
+            form = await Request(request.scope, replay).form(max_part_size=max_bytes + 1)
+        except StarletteHTTPException as err:  # starlette's parser: a missing boundary, garbage
+            raise HTTPException(400, f"the multipart body cannot be read ({err.detail}): send the scene as "
+                                     "form field 'file', or as the raw body with ?filename=NAME.EXT") from None
         upload = form.get("file")
         if upload is None or isinstance(upload, str):
             raise HTTPException(422, "multipart upload without a file: send the scene as form field 'file'")

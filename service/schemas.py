@@ -135,6 +135,10 @@ class RenderPublic(BaseModel):
     error: str | None = Field(description="why the render failed, in words a person can act on")
 
 
+class LivePublic(BaseModel):
+    status: Literal["alive"]
+
+
 class HealthPublic(BaseModel):
     status: Literal["ok", "degraded"]
     mode: Literal["embedded", "redis"]

@@ -80,6 +80,25 @@ def test_unrepresentable_magnitudes_are_422_naming_the_line_not_500(client, line
     assert client.app.state.store._scenes == {}
 
 
+@pytest.mark.parametrize("method,url,kw,status,allow", [
+    ("get", "/nope", {}, 404, None),
+    ("put", "/v1/renders/abc", {}, 405, "DELETE, GET"),
+    ("post", "/v1/health", {}, 405, "GET"),
+    ("delete", "/v1/scenes", {}, 405, "POST"),
+    ("post", "/v1/scenes", {"content": b"x", "headers": {"content-type": "multipart/form-data"}}, 400, None),
+    ("post", "/v1/scenes", {"content": b"garbage", "headers": {"content-type": "multipart/form-data; boundary=b"}},
+     400, None),
+])
+def test_router_and_parser_errors_are_json_too(client, method, url, kw, status, allow):
+    """Unmatched routes, wrong methods (Allow naming every method of the path)
+    and unreadable multipart bodies answer {"error", "detail"} like the rest."""
+    resp = getattr(client, method)(url, **kw)
+    body = assert_error(resp, status, {400: "bad_request", 404: "not_found", 405: "method_not_allowed"}[status])
+    assert resp.headers.get("allow") == allow
+    if status == 400:
+        assert "form field 'file'" in body["detail"]
+
+
 def test_unknown_scene_and_render_are_404_json(client):
     assert_error(client.get("/v1/scenes/nope"), 404, "not_found")
     assert_error(client.get("/v1/renders/nope"), 404, "not_found")

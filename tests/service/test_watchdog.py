@@ -104,8 +104,22 @@ def test_a_tile_lost_too_often_fails_the_render_with_the_reason(setup):
 
 def test_health_reports_unreachable_redis_without_failing():
     client = TestClient(create_app(Settings(redis_url="redis://127.0.0.1:1/0")), raise_server_exceptions=False)
-    body = client.get("/v1/health").json()
+    resp = client.get("/v1/health")
+    body = resp.json()
+    assert resp.status_code == 503  # not ready: nothing can render
     assert body["status"] == "degraded" and body["redis"]["reachable"] is False
     assert body["workers"]["reachable"] is False
+    assert client.get("/v1/live").json() == {"status": "alive"}  # the process itself is up
     resp = client.post("/v1/scenes?filename=s.nff", content=SCENE)
     assert resp.status_code == 503 and resp.json()["error"] == "unavailable"
+
+
+def test_health_is_503_while_no_worker_can_render(setup):
+    """Redis answers but no worker serves the queue: the service cannot finish
+    a render, so readiness says so (503) while liveness stays 200."""
+    redis, executor, client, rid, keys = setup
+    resp = client.get("/v1/health")
+    assert resp.status_code == 503, resp.text
+    body = resp.json()
+    assert body["status"] == "degraded" and body["redis"]["reachable"] and body["workers"]["count"] == 0
+    assert client.get("/v1/live").status_code == 200
