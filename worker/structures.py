@@ -84,6 +84,8 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
                 s = structure_from_bytes(data)
                 if s.scene_hash != spec["content_hash"] or s.kind != spec["kind"]:
                     raise CorruptStructure(f"entry holds {s.kind} of scene {s.scene_hash}")
+                if s.params != spec["params"]:  # the header carries the build parameters
+                    raise CorruptStructure(f"entry was built with {s.params}, not {spec['params']}")
             except CorruptStructure as err:
                 log.warning("structure %s is corrupt or foreign (%s): dropping and rebuilding", key, err)
                 redis.delete(key)

@@ -78,3 +78,18 @@ def test_corrupt_entry_is_dropped_and_rebuilt(env, blob):
     s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
     assert built and len(builds) == 1 and s.kind == "regular"
     assert structure_from_bytes(redis.get(STRUCT)).scene_hash == spec["content_hash"]
+
+
+def test_an_entry_built_with_other_parameters_is_rebuilt(env):
+    """A structure copied over the key of another parameter set (say max_cells
+    one more) is caught by the parameters its header carries, and rebuilt."""
+    from core.accel.serialize import structure_to_bytes
+    from core.accel.structure import build_accel as build
+
+    redis, scene, spec, builds = env
+    other = build(scene, "regular", **{**spec["params"], "max_cells": spec["params"]["max_cells"] + 1})
+    redis.set(STRUCT, structure_to_bytes(other))
+    before = len(builds)
+    s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
+    assert built and len(builds) == before + 1 and s.params == spec["params"]
+    assert structure_from_bytes(redis.get(STRUCT)).params == spec["params"]
