@@ -121,9 +121,40 @@ def _serve(args, redis, name: str, every: float, threads: int, log) -> None:
         log.info("warming numba kernels ...")
         log.info("kernels ready in %.2f s", warm_up())
         queue = Queue(name, connection=redis, serializer=JSONSerializer)
+        if args.name:
+            _take_over(redis, args.name, every, log)
         w = SimpleWorker([queue], connection=redis, serializer=JSONSerializer, name=args.name)
         with Heartbeat(w, every):
             w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
+
+
+#: A worker whose heartbeat is older than this many heartbeat intervals is dead.
+STALE_BEATS = 3
+
+
+def _take_over(redis, name: str, every: float, log) -> None:
+    """Clear RQ's record of a dead worker of the same name, so that a worker
+    restarted under its old ``--name`` after a SIGKILL starts at once (RQ
+    refuses a name whose record has no death date, and the record of a killed
+    worker lives for worker_ttl + 60 s).  A record whose heartbeat is fresh
+    belongs to a live worker: then this one stops with a message saying so."""
+    from datetime import datetime, timezone
+
+    from rq import Worker
+    from rq.worker_registration import unregister
+
+    old = Worker.find_by_key(f"{Worker.redis_worker_namespace_prefix}{name}", connection=redis)
+    if old is None or old.death_date is not None:
+        return
+    beat = old.last_heartbeat
+    age = None if beat is None else (datetime.now(timezone.utc) - beat).total_seconds()
+    if age is not None and age <= STALE_BEATS * every:  # (the old worker beat as this one does)
+        raise SystemExit(f"adagrid worker: a live worker named {name!r} beat {age:.1f} s ago; "
+                         "give this one another --name, or stop that one first")
+    log.info("taking over the name %r from a worker that stopped beating %s s ago", name,
+             "?" if age is None else f"{age:.0f}")
+    unregister(old)
+    redis.delete(old.key)
 
 
 def _numba_threads() -> int:

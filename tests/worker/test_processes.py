@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 import uuid
 
 from tests.worker.conftest import REDIS_URL, RUN_TAG, WORKER_START_S, drop_keys, wait_for
@@ -47,4 +48,34 @@ def test_processes_start_named_workers_that_die_with_the_first(redis_db):
         if parent.poll() is None:
             parent.kill()
             parent.wait(10)
+        drop_keys(redis_db, f"rq:*{queue}*", f"rq:worker:{name}*")
+
+
+def test_a_sigkilled_worker_restarted_under_its_name_takes_over(redis_db):
+    """RQ keeps a killed worker's record for worker_ttl + 60 s and refuses its
+    name meanwhile; ``adagrid worker --name`` takes the name over from a record
+    that stopped beating, and refuses one that still beats."""
+    queue = f"restart-{RUN_TAG}-{uuid.uuid4().hex[:6]}"
+    name = f"r-{RUN_TAG}"
+    cmd = [sys.executable, "-m", "core.cli", "worker", "--redis", REDIS_URL, "--queue", queue, "--name", name,
+           "--processes", "1", "--threads", "1", "--heartbeat", "0.25"]
+    procs = []
+    try:
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        assert wait_for(lambda: _names(redis_db, queue) == {name}, WORKER_START_S, 0.1)
+        twin = subprocess.run(cmd + ["--burst"], capture_output=True, text=True, timeout=WORKER_START_S)
+        assert twin.returncode != 0 and "a live worker named" in twin.stderr  # the first still beats
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(10)
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        # registered again (a new birth) while the killed one's record would still block RQ
+        assert wait_for(lambda: procs[1].poll() is None and _names(redis_db, queue) == {name}
+                        and redis_db.hget(f"rq:worker:{name}", "death") is None, WORKER_START_S, 0.1)
+        time.sleep(1.0)
+        assert procs[1].poll() is None, procs[1].stderr.read().decode()[-500:]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
         drop_keys(redis_db, f"rq:*{queue}*", f"rq:worker:{name}*")
