@@ -87,6 +87,7 @@ class EmbeddedExecutor:
     # -- one render ------------------------------------------------------------
     def _scene(self, sid: str):
         from core.scene.io import load_scene_bytes
+        from core.scene.nff import ACCEPTED
 
         with self._scene_lock:
             scene = self._scenes.get(sid)
@@ -94,7 +95,7 @@ class EmbeddedExecutor:
                 self._scenes.move_to_end(sid)
                 return scene
         data, filename = self.store.scene_data(sid)
-        scene = load_scene_bytes(data, filename)
+        scene = load_scene_bytes(data, filename, limits=ACCEPTED)  # the upload passed its limits
         with self._scene_lock:
             self._scenes[sid] = scene
             while len(self._scenes) > _SCENES_KEPT:

@@ -54,12 +54,14 @@ async def read_upload(request: Request, max_bytes: int, filename: str | None) ->
     return data, PurePath(name).name or DEFAULT_FILENAME
 
 
-def load_scene(data: bytes, filename: str, max_prims: int):
-    """Parse an upload with core's readers; LimitError past ``max_prims``."""
+def load_scene(data: bytes, filename: str, max_prims: int, max_polygon_vertices: int = 4096):
+    """Parse an upload with core's readers; LimitError past ``max_prims`` or
+    ``max_polygon_vertices``."""
     from core.scene.io import load_scene_bytes
     from core.scene.nff import ReadLimits
 
-    scene = load_scene_bytes(data, filename, limits=ReadLimits(max_prims=max_prims, max_bytes=max(1, len(data))))
+    limits = ReadLimits(max_prims=max_prims, max_bytes=max(1, len(data)), max_polygon_vertices=max_polygon_vertices)
+    scene = load_scene_bytes(data, filename, limits=limits)
     if scene.n_prims > max_prims:
         raise LimitError(f"{filename} has {scene.n_prims} primitives, over the limit max_prims = {max_prims}: "
                          "upload a smaller scene or raise ADAGRID_MAX_PRIMS", limit="max_prims")

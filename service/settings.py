@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     """Largest scene upload (413 above it)."""
     max_prims: int = Field(5_000_000, ge=1)
     """Most primitives a scene may have after triangulation (422 above it)."""
+    max_polygon_vertices: int = Field(4096, ge=3)
+    """Most vertices of one polygon of a scene (422 above it): triangulating a
+    non-convex polygon takes time ~k^2, on the request's thread."""
     max_pixels: int = Field(4096 * 4096, ge=1)
     """Largest width x height of a render (422)."""
     max_samples: int = Field(64, ge=1)

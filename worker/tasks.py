@@ -169,13 +169,14 @@ class WorkerState:
 
     def scene(self, redis, spec: dict):
         from core.scene.io import load_scene_bytes
+        from core.scene.nff import ACCEPTED
 
         scene = self.scenes.get(spec["scene_id"])
         if scene is None:
             data, filename = redis.hmget(spec["scene_key"], "data", "filename")
             if data is None:
                 raise AdagridError(f"scene {spec['scene_id']} is no longer stored: upload it again")
-            scene = load_scene_bytes(data, filename.decode())
+            scene = load_scene_bytes(data, filename.decode(), limits=ACCEPTED)  # the upload passed its limits
             self.scenes.put(spec["scene_id"], scene)
         return scene
 

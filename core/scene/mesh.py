@@ -238,6 +238,7 @@ def _read_obj(data: bytes, label: str, limits: ReadLimits):
             k = len(toks) - 1
             if k < 3:
                 raise err(lineno, f"a face needs at least 3 vertices, this one has {k}")
+            limits.check_polygon(k, f"{label}:{lineno}")
             n_prims += k - 2
             if n_prims > limits.max_prims:
                 raise LimitError(f"{label}:{lineno}: more than max_prims={limits.max_prims:,} triangles; "

@@ -33,6 +33,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import sys
 import warnings
 from array import array
 from dataclasses import dataclass
@@ -53,7 +54,24 @@ class ReadLimits:
 
     max_prims: int = 20_000_000  #: primitives after triangulation (triangles + spheres + cones)
     max_bytes: int = 2 << 30  #: size of the file (or text) to read
+    #: vertices of one polygon: ear clipping a non-convex k-gon takes time ~k^2
+    #: (4,096: ~0.3 s; 20,000 took 6 s); the SPD's largest, a gear face, has 144
+    max_polygon_vertices: int = 4096
 
+    def check_polygon(self, k: int, where: str) -> None:
+        """LimitError for a polygon of more than max_polygon_vertices vertices."""
+        if k > self.max_polygon_vertices:
+            raise LimitError(
+                f"{where}: a polygon of {k:,} vertices is over max_polygon_vertices={self.max_polygon_vertices:,} "
+                "(triangulating it takes time ~k^2); split it into smaller polygons or raise "
+                "ReadLimits(max_polygon_vertices=...)",
+                limit="max_polygon_vertices",
+            )
+
+
+#: Limits for reading again a scene whose upload already passed its limits (the
+#: service's executor and workers): none, so a limit raised for uploads holds.
+ACCEPTED = ReadLimits(max_prims=sys.maxsize, max_bytes=sys.maxsize, max_polygon_vertices=sys.maxsize)
 
 #: Used for primitives before the first ``f`` line: the model's default grey.
 DEFAULT_MATERIAL = (1.0, 1.0, 1.0, 0.8, 0.0, 1.0, 0.0, 1.0)
@@ -299,6 +317,7 @@ class _Reader:
             raise self.error(lineno, ent, f"vertex count {k} is not a positive integer")
         if k < 3:
             raise self.error(lineno, ent, f"a polygon needs at least 3 vertices, this one has {k}")
+        self.limits.check_polygon(k, f"{self.path}:{lineno}")
         self.add_prims(k - 2, lineno)
         per = 6 if patch else 3
         layout = " 'x y z nx ny nz'" if patch else " 'x y z'"

@@ -88,6 +88,27 @@ def test_cones_and_cylinders():
     assert s.source_kind.tolist() == [SOURCE_CONE] * 3
 
 
+def test_a_polygon_over_the_vertex_limit_is_refused_before_triangulating():
+    """Ear clipping is ~k^2: a 20,000-vertex polygon took 6 s.  Over
+    ReadLimits.max_polygon_vertices the reader refuses it at once, naming the
+    line and the limit; ACCEPTED (re-reading an accepted upload) has none."""
+    import math
+
+    from core.errors import LimitError
+    from core.scene.nff import ACCEPTED, ReadLimits
+
+    k = 20_000
+    ring = "".join(f"{math.cos(2 * math.pi * i / k)} {math.sin(2 * math.pi * i / k)} 0\n" for i in range(k))
+    text = "s 0 0 5 1\np " + str(k) + "\n" + ring
+    with pytest.raises(LimitError, match=r"<text>:2: a polygon of 20,000 vertices is over max_polygon_vertices=4,096") as err:
+        read_nff(text)
+    assert err.value.limit == "max_polygon_vertices"  # raised on the p line, before its vertices
+    small = "p 5\n0 0 0\n2 0 0\n2 2 0\n1 0.5 0\n0 2 0\n"
+    with pytest.raises(LimitError, match="max_polygon_vertices=4"):
+        read_nff(small, limits=ReadLimits(max_polygon_vertices=4))
+    assert read_nff(small, limits=ACCEPTED).n_triangles == 3
+
+
 def test_cones_in_every_layout_the_spd_programs_write_read_the_same():
     """SPD 3.x writes ``c bx by bz br ax ay az ar`` on one line (lib_output_cylcone),
     older releases and the NFF document three lines; the base alone on the c line

@@ -325,6 +325,10 @@ def test_limits_are_enforced_before_work_and_named():
         many = assert_error(c.post(f"/v1/scenes/{sid}/renders", json={"tile_size": 8}), 422, "limit_exceeded")
         assert many["detail"]["limit"] == "max_tiles" and "tile_size" in many["detail"]["message"]
         assert c.app.state.store._renders == {}  # nothing was queued
+    with make_client(max_polygon_vertices=4) as c:
+        body = assert_error(upload(c, b"p 5\n0 0 0\n2 0 0\n2 2 0\n1 0.5 0\n0 2 0\n"), 422, "limit_exceeded")
+        assert body["detail"]["limit"] == "max_polygon_vertices"
+        assert body["detail"]["setting"] == "ADAGRID_MAX_POLYGON_VERTICES"
 
 
 # -- API keys ------------------------------------------------------------------------

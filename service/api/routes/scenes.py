@@ -33,17 +33,17 @@ async def upload_scene(request: Request, response: Response, owner: OwnerDep, se
                        store: StoreDep, filename: str | None = None) -> ScenePublic:
     """Upload a scene once; its id is the canonical content hash."""
     data, name = await read_upload(request, settings.max_upload_bytes, filename)
-    scene = await run_in_threadpool(_load, data, name, settings.max_prims)
+    scene = await run_in_threadpool(_load, data, name, settings.max_prims, settings.max_polygon_vertices)
     meta = scene_meta(scene, name)
     if not store.add_scene(owner, meta["scene_id"], data, name, meta):
         response.status_code = 200
     return ScenePublic.model_validate(meta)
 
 
-def _load(data: bytes, name: str, max_prims: int):
+def _load(data: bytes, name: str, max_prims: int, max_polygon_vertices: int):
     from service.scenes import load_scene
 
-    return load_scene(data, name, max_prims)
+    return load_scene(data, name, max_prims, max_polygon_vertices)
 
 
 @router.get("/{scene_id}", response_model=ScenePublic, responses={404: {"model": ErrorPublic}})
