@@ -31,12 +31,13 @@ def make_backend(settings: Settings):
         from service.queue import RQExecutor
         from service.store import RedisStore
 
-        store = RedisStore(Redis.from_url(settings.redis_url), settings.key_prefix, settings.result_ttl_s)
+        store = RedisStore(Redis.from_url(settings.redis_url), settings.key_prefix, settings.result_ttl_s,
+                           settings.scene_ttl_s)
         return store, RQExecutor(store, settings)
     from service.executor import EmbeddedExecutor
     from service.store import MemoryStore
 
-    store = MemoryStore()
+    store = MemoryStore(settings.scene_ttl_s)
     return store, EmbeddedExecutor(store, settings)
 
 

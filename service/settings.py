@@ -54,6 +54,9 @@ class Settings(BaseSettings):
     """Redis: how long a cached structure lives after it was last written."""
     result_ttl_s: int = Field(86400, ge=1)
     """Redis: how long a render's state, tiles and PNG are kept."""
+    scene_ttl_s: int = Field(7 * 86400, ge=1)
+    """How long an uploaded scene is kept after its last upload or render
+    request (``DELETE /v1/scenes/{id}`` drops it at once)."""
 
     # -- dead-worker detection (Redis mode) -----------------------------------
     lease_s: float = Field(10.0, gt=0)

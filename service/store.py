@@ -11,7 +11,8 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
 
 - ``P scene:{sid}``             hash: ``data`` (the uploaded bytes), ``filename`` (the first upload's:
   it tells the format), ``meta:{owner}`` (JSON ScenePublic of that owner's upload: its file name; a
-  scene is visible to the owners that uploaded it)
+  scene is visible to the owners that uploaded it); expires ``scene_ttl_s`` after its last upload
+  or render request, or when its last owner deletes it
 - ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
   tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
   ``cache_hit`` ("1"/"0", absent until known), ``build_s trace_s stitch_s`` (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles)
@@ -98,27 +99,67 @@ def assemble(width: int, height: int, tiles) -> np.ndarray:
     return image
 
 
+#: Drop one owner's record of a scene (ARGV[1], "meta:OWNER"); the scene goes
+#: with its last owner.  1 when the owner had a record, else 0.
+DELETE_SCENE_LUA = """
+if redis.call('HDEL', KEYS[1], ARGV[1]) == 0 then return 0 end
+local owned = 0
+for _, field in ipairs(redis.call('HKEYS', KEYS[1])) do
+  if string.sub(field, 1, 5) == 'meta:' then owned = 1 break end
+end
+if owned == 0 then redis.call('DEL', KEYS[1]) end
+return 1
+"""
+
 # -- in memory ------------------------------------------------------------------
 class MemoryStore:
     """Embedded mode: everything in this process, guarded by one lock."""
 
-    def __init__(self):
+    def __init__(self, scene_ttl_s: float = 7 * 86400):
         self._lock = threading.Lock()
         self._scenes: dict[str, dict] = {}
         self._renders: dict[str, dict] = {}
+        self.scene_ttl_s = float(scene_ttl_s)
 
     # scenes
+    def _expire_scenes(self, now: float) -> None:  # under the lock
+        for sid in [s for s, e in self._scenes.items() if e["expires"] <= now]:
+            del self._scenes[sid]
+
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
         """Store a scene once; True when it is new to ``owner``."""
+        now = time.time()
         with self._lock:
+            self._expire_scenes(now)
             entry = self._scenes.setdefault(sid, {"data": data, "filename": filename, "meta": {}})
+            entry["expires"] = now + self.scene_ttl_s
             new = owner not in entry["meta"]
             entry["meta"].setdefault(owner, meta)
             return new
 
-    def scene_meta(self, owner: str, sid: str) -> dict | None:
-        entry = self._scenes.get(sid)
-        return entry["meta"].get(owner) if entry else None
+    def scene_meta(self, owner: str, sid: str, touch: bool = False) -> dict | None:
+        """``owner``'s record of the scene, None when it has none (or the scene
+        expired); ``touch`` restarts the scene's time to live."""
+        now = time.time()
+        with self._lock:
+            entry = self._scenes.get(sid)
+            if entry is None or entry["expires"] <= now:
+                self._scenes.pop(sid, None)
+                return None
+            if touch and owner in entry["meta"]:
+                entry["expires"] = now + self.scene_ttl_s
+            return entry["meta"].get(owner)
+
+    def delete_scene(self, owner: str, sid: str) -> bool:
+        """Forget ``owner``'s upload of the scene, and the scene with its last
+        owner; False when ``owner`` had none."""
+        with self._lock:
+            entry = self._scenes.get(sid)
+            if entry is None or entry["meta"].pop(owner, None) is None:
+                return False
+            if not entry["meta"]:
+                del self._scenes[sid]
+            return True
 
     def scene_data(self, sid: str) -> tuple[bytes, str] | None:
         entry = self._scenes.get(sid)
@@ -190,11 +231,13 @@ class MemoryStore:
 class RedisStore:
     """Redis mode: the key layout in this module's docstring."""
 
-    def __init__(self, redis, prefix: str, result_ttl_s: int):
+    def __init__(self, redis, prefix: str, result_ttl_s: int, scene_ttl_s: int = 7 * 86400):
         self.redis = redis
         self.prefix = prefix
         self.ttl = int(result_ttl_s)
+        self.scene_ttl = int(scene_ttl_s)
         self._transition = redis.register_script(TRANSITION_LUA)
+        self._delete_scene = redis.register_script(DELETE_SCENE_LUA)
 
     # key names
     def scene_key(self, sid: str) -> str:
@@ -230,11 +273,18 @@ class RedisStore:
         pipe.hsetnx(key, "data", data)
         pipe.hsetnx(key, "filename", filename)
         pipe.hsetnx(key, f"meta:{owner}", json.dumps(meta))
-        return bool(pipe.execute()[-1])
+        pipe.expire(key, self.scene_ttl)
+        return bool(pipe.execute()[-2])
 
-    def scene_meta(self, owner: str, sid: str) -> dict | None:
-        meta = self.redis.hget(self.scene_key(sid), f"meta:{owner}")
+    def scene_meta(self, owner: str, sid: str, touch: bool = False) -> dict | None:
+        key = self.scene_key(sid)
+        meta = self.redis.hget(key, f"meta:{owner}")
+        if meta and touch:
+            self.redis.expire(key, self.scene_ttl)
         return json.loads(meta) if meta else None
+
+    def delete_scene(self, owner: str, sid: str) -> bool:
+        return bool(self._delete_scene(keys=[self.scene_key(sid)], args=[f"meta:{owner}"]))
 
     def scene_data(self, sid: str) -> tuple[bytes, str] | None:
         data, filename = self.redis.hmget(self.scene_key(sid), "data", "filename")

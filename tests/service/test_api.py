@@ -99,6 +99,26 @@ def test_router_and_parser_errors_are_json_too(client, method, url, kw, status, 
         assert "form field 'file'" in body["detail"]
 
 
+def test_a_scene_is_deleted_per_key_and_expires_after_its_ttl():
+    a, b = {"X-API-Key": "key-a"}, {"X-API-Key": "key-b"}
+    with make_client(api_keys=["key-a", "key-b"]) as c:
+        sid = upload(c, headers=a).json()["scene_id"]
+        assert upload(c, headers=b).status_code == 201
+        assert_error(c.delete("/v1/scenes/nope", headers=a), 404, "not_found")
+        assert c.delete(f"/v1/scenes/{sid}", headers=a).status_code == 204
+        assert_error(c.get(f"/v1/scenes/{sid}", headers=a), 404, "not_found")
+        assert_error(c.post(f"/v1/scenes/{sid}/renders", json={}, headers=a), 404, "not_found")
+        assert c.get(f"/v1/scenes/{sid}", headers=b).status_code == 200  # b's upload stays
+        assert c.delete(f"/v1/scenes/{sid}", headers=b).status_code == 204
+        assert c.app.state.store._scenes == {}  # the bytes went with the last owner
+    with make_client(scene_ttl_s=1) as c:
+        store = c.app.state.store
+        sid = upload(c).json()["scene_id"]
+        store._scenes[sid]["expires"] -= 2  # as if 2 s had passed: no sleeping in tests
+        assert_error(c.get(f"/v1/scenes/{sid}"), 404, "not_found")
+        assert store._scenes == {}
+
+
 def test_unknown_scene_and_render_are_404_json(client):
     assert_error(client.get("/v1/scenes/nope"), 404, "not_found")
     assert_error(client.get("/v1/renders/nope"), 404, "not_found")

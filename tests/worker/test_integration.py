@@ -223,3 +223,20 @@ def test_redis_work_per_tile_does_not_grow_with_the_tile_count(client, redis_db)
 
     small, large = commands_per_tile(32), commands_per_tile(128)
     assert large < 1.5 * small, (small, large)
+
+
+def test_scenes_in_redis_expire_and_go_with_their_last_owner(client, redis_db):
+    data = SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.58")  # a scene of this test alone
+    sid = upload(client, data)
+    key = f"{PREFIX}scene:{sid}"
+    ttl = client.app.state.settings.scene_ttl_s
+    assert 0 < redis_db.ttl(key) <= ttl
+    redis_db.expire(key, 100)
+    render(client, sid, {"accel": {"kind": "regular"}, "tile_size": 16})
+    assert redis_db.ttl(key) > 100  # a render request restarts the time to live
+    assert upload(client, data, headers=KEY_B) == sid
+    assert client.delete(f"/v1/scenes/{sid}", headers=KEY_A).status_code == 204
+    assert redis_db.exists(key) and client.get(f"/v1/scenes/{sid}", headers=KEY_A).status_code == 404
+    assert client.delete(f"/v1/scenes/{sid}", headers=KEY_B).status_code == 204
+    assert not redis_db.exists(key)
+    assert client.delete(f"/v1/scenes/{sid}", headers=KEY_B).status_code == 404

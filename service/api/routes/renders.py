@@ -20,7 +20,7 @@ _ERRORS = {404: {"model": ErrorPublic}, 422: {"model": ErrorPublic}}
 def create_render(scene_id: str, body: RenderCreate, response: Response, owner: OwnerDep,
                   settings: SettingsDep, store: StoreDep, executor: ExecutorDep) -> RenderPublic:
     """Queue a render of an uploaded scene; poll the ``Location`` it returns."""
-    meta = store.scene_meta(owner, scene_id)
+    meta = store.scene_meta(owner, scene_id, touch=True)  # a scene in use stays
     if meta is None:
         raise HTTPException(404, f"no scene {scene_id}: upload it with POST /v1/scenes")
     plan = plan_render(settings, meta["content_hash"], meta["camera"], body)

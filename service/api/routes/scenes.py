@@ -52,3 +52,14 @@ def get_scene(scene_id: str, owner: OwnerDep, store: StoreDep) -> ScenePublic:
     if meta is None:
         raise HTTPException(404, f"no scene {scene_id}: upload it with POST /v1/scenes")
     return ScenePublic.model_validate(meta)
+
+
+@router.delete("/{scene_id}", status_code=204, response_class=Response, responses={404: {"model": ErrorPublic}})
+def delete_scene(scene_id: str, owner: OwnerDep, store: StoreDep) -> Response:
+    """Forget this upload (the scene's bytes go with its last owner; other
+    keys' uploads of the same scene stay).  Renders already asked for finish;
+    new ones need the scene uploaded again.  Scenes also expire by themselves
+    ``ADAGRID_SCENE_TTL_S`` after their last upload or render request."""
+    if not store.delete_scene(owner, scene_id):
+        raise HTTPException(404, f"no scene {scene_id}: upload it with POST /v1/scenes")
+    return Response(status_code=204)
