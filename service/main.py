@@ -37,7 +37,7 @@ def make_backend(settings: Settings):
     from service.executor import EmbeddedExecutor
     from service.store import MemoryStore
 
-    store = MemoryStore(settings.scene_ttl_s)
+    store = MemoryStore(settings.scene_ttl_s, settings.result_ttl_s)
     return store, EmbeddedExecutor(store, settings)
 
 

@@ -243,6 +243,7 @@ class RQExecutor:
                 continue
             spec = json.loads(spec_raw)
             keys = spec["keys"]
+            self.store.keep_alive(rid)  # a render longer than result_ttl_s keeps its keys
 
             # Running units whose lease expired: their worker is gone.
             running = sorted(u.decode() for u in self.redis.smembers(keys["running"]))

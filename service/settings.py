@@ -53,7 +53,8 @@ class Settings(BaseSettings):
     structure_ttl_s: int = Field(7 * 86400, ge=1)
     """Redis: how long a cached structure lives after it was last written."""
     result_ttl_s: int = Field(86400, ge=1)
-    """Redis: how long a render's state, tiles and PNG are kept."""
+    """How long a finished render's state, tiles and PNG are kept (a live
+    render's keys never expire under it)."""
     scene_ttl_s: int = Field(7 * 86400, ge=1)
     """How long an uploaded scene is kept after its last upload or render
     request (``DELETE /v1/scenes/{id}`` drops it at once)."""

@@ -115,11 +115,12 @@ return 1
 class MemoryStore:
     """Embedded mode: everything in this process, guarded by one lock."""
 
-    def __init__(self, scene_ttl_s: float = 7 * 86400):
+    def __init__(self, scene_ttl_s: float = 7 * 86400, result_ttl_s: float = 86400):
         self._lock = threading.Lock()
         self._scenes: dict[str, dict] = {}
         self._renders: dict[str, dict] = {}
         self.scene_ttl_s = float(scene_ttl_s)
+        self.result_ttl_s = float(result_ttl_s)
 
     # scenes
     def _expire_scenes(self, now: float) -> None:  # under the lock
@@ -167,7 +168,12 @@ class MemoryStore:
 
     # renders
     def create_render(self, rid: str, state: dict, spec: dict | None = None) -> None:
+        now = time.time()
         with self._lock:
+            # Finished renders go result_ttl_s after they finished, as in Redis; live ones stay.
+            for old in [k for k, r in self._renders.items()
+                        if r["state"].get("finished") is not None and now - r["state"]["finished"] > self.result_ttl_s]:
+                del self._renders[old]
             self._renders[rid] = {"state": dict(state), "done": set(), "tiles": {}, "png": None}
 
     def render_state(self, owner: str | None, rid: str) -> dict | None:
@@ -245,6 +251,23 @@ class RedisStore:
 
     def render_key(self, rid: str) -> str:
         return f"{self.prefix}render:{rid}"
+
+    def keep_alive(self, rid: str) -> bool:
+        """Restart the time to live of every key of a live render once half of
+        it is gone, so a render that runs longer than ``result_ttl_s`` never
+        loses its state, spec or tiles under it (the watchdog calls this for
+        every active render).  True when it extended them."""
+        keys = self.render_keys(rid)
+        left = self.redis.ttl(keys["state"])
+        if left < 0 or left > self.ttl // 2:
+            return False
+        pipe = self.redis.pipeline(transaction=False)
+        for name in ("state", "spec", "todo", "done", "running", "attempts"):
+            pipe.expire(keys[name], self.ttl)
+        for tile in self.redis.scan_iter(match=f"{keys['tile']}*", count=1000):
+            pipe.expire(tile, self.ttl)
+        pipe.execute()
+        return True
 
     def render_keys(self, rid: str) -> dict[str, str]:
         """Every key of one render, as the job spec hands them to workers.

@@ -119,6 +119,17 @@ def test_a_scene_is_deleted_per_key_and_expires_after_its_ttl():
         assert store._scenes == {}
 
 
+def test_embedded_renders_are_freed_result_ttl_after_they_finish():
+    with make_client(result_ttl_s=60) as c:
+        sid = upload(c).json()["scene_id"]
+        first = c.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": KIND}}).json()["render_id"]
+        assert wait_done(c, first)["status"] == "done"
+        c.app.state.store._renders[first]["state"]["finished"] -= 61  # as if a minute had passed
+        second = c.post(f"/v1/scenes/{sid}/renders", json={"accel": {"kind": KIND}}).json()["render_id"]
+        assert_error(c.get(f"/v1/renders/{first}"), 404, "not_found")
+        assert wait_done(c, second)["status"] == "done" and list(c.app.state.store._renders) == [second]
+
+
 def test_unknown_scene_and_render_are_404_json(client):
     assert_error(client.get("/v1/scenes/nope"), 404, "not_found")
     assert_error(client.get("/v1/renders/nope"), 404, "not_found")

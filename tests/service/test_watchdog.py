@@ -123,3 +123,18 @@ def test_health_is_503_while_no_worker_can_render(setup):
     body = resp.json()
     assert body["status"] == "degraded" and body["redis"]["reachable"] and body["workers"]["count"] == 0
     assert client.get("/v1/live").status_code == 200
+
+
+def test_a_live_render_keeps_its_keys_past_the_result_ttl(setup):
+    """A render that outlives result_ttl_s must not vanish mid-trace: the
+    watchdog restarts its keys' time to live once half of it is gone."""
+    redis, executor, client, rid, keys = setup
+    ttl = executor.store.ttl
+    redis.hset(f"{keys['tile']}0", "rect", "0,0,8,8")
+    for name in ("state", "spec", "todo"):
+        redis.expire(keys[name], 2)
+    redis.expire(f"{keys['tile']}0", 2)
+    executor.scan()
+    for key in (keys["state"], keys["spec"], keys["todo"], f"{keys['tile']}0"):
+        assert redis.ttl(key) > ttl // 2, key
+    assert client.get(f"/v1/renders/{rid}").status_code == 200
