@@ -20,7 +20,8 @@ from service.settings import Settings, get_settings
 log = logging.getLogger("adagrid.service")
 
 _HTTP_ERRORS = {400: "bad_request", 401: "unauthorized", 404: "not_found", 405: "method_not_allowed",
-                409: "conflict", 413: "payload_too_large", 415: "unsupported_media_type", 422: "invalid_request"}
+                409: "conflict", 413: "payload_too_large", 415: "unsupported_media_type", 422: "invalid_request",
+                429: "too_many_requests"}
 
 
 def make_backend(settings: Settings):
@@ -66,6 +67,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             app.state.executor.close()
+            app.state.uploads.close()
 
     app = FastAPI(
         title="adagrid",
@@ -75,6 +77,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.store, app.state.executor = make_backend(settings)
+    from service.scenes import UploadGate
+
+    app.state.uploads = UploadGate(settings.max_parallel_uploads)
     for module in (scenes, renders, health):
         app.include_router(module.router)
 

@@ -15,6 +15,41 @@ from core.errors import LimitError
 DEFAULT_FILENAME = "scene.nff"
 
 
+class UploadGate:
+    """At most ``slots`` uploads read and parsed at once, parsed on a pool of
+    their own: a flood of uploads answers 429 beyond that (with Retry-After)
+    instead of queueing, and never occupies the request thread pool that
+    health, status and cancel are answered on (45 concurrent uploads of a
+    20k-vertex polygon once held /v1/health for 96 s)."""
+
+    def __init__(self, slots: int):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.slots = int(slots)
+        self.busy = 0  # touched on the event loop only
+        self.pool = ThreadPoolExecutor(self.slots, thread_name_prefix="adagrid-parse")
+
+    def enter(self) -> None:
+        """Take a slot, or raise the 429 that tells the client when to retry."""
+        if self.busy >= self.slots:
+            raise HTTPException(429, f"{self.busy} uploads are being read already (max_parallel_uploads = "
+                                     f"{self.slots}): retry in a moment, or raise ADAGRID_MAX_PARALLEL_UPLOADS",
+                                headers={"Retry-After": "1"})
+        self.busy += 1
+
+    def leave(self) -> None:
+        self.busy -= 1
+
+    async def run(self, fn, *args):
+        """``fn(*args)`` on the parsing pool."""
+        import asyncio
+
+        return await asyncio.get_running_loop().run_in_executor(self.pool, fn, *args)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
 async def read_upload(request: Request, max_bytes: int, filename: str | None) -> tuple[bytes, str]:
     """The uploaded file's bytes and name, from a multipart field ``file`` or the
     raw body.  413 past ``max_bytes``, before more than that is read."""

@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     """Largest scene upload (413 above it)."""
     max_prims: int = Field(5_000_000, ge=1)
     """Most primitives a scene may have after triangulation (422 above it)."""
+    max_parallel_uploads: int = Field(default_factory=lambda: max(2, os.cpu_count() or 1), ge=1)
+    """Uploads read and parsed at once, on a pool of their own (429 with
+    Retry-After beyond: a flood of uploads never holds health or status)."""
     max_polygon_vertices: int = Field(4096, ge=3)
     """Most vertices of one polygon of a scene (422 above it): triangulating a
     non-convex polygon takes time ~k^2, on the request's thread."""

@@ -130,6 +130,37 @@ def test_embedded_renders_are_freed_result_ttl_after_they_finish():
         assert wait_done(c, second)["status"] == "done" and list(c.app.state.store._renders) == [second]
 
 
+def test_an_upload_flood_gets_429_and_never_holds_health(monkeypatch):
+    """With every upload slot parsing, another upload is refused at once (429,
+    Retry-After) and health still answers: parsing has a pool of its own."""
+    import service.scenes as scenes_mod
+
+    started, release = threading.Event(), threading.Event()
+    real = scenes_mod.load_scene
+
+    def slow(*args, **kwargs):
+        started.set()
+        assert release.wait(60)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scenes_mod, "load_scene", slow)
+    with make_client(max_parallel_uploads=1) as c:
+        first = {}
+        t = threading.Thread(target=lambda: first.setdefault("resp", upload(c)))
+        t.start()
+        try:
+            assert started.wait(30)
+            resp = upload(c, OTHER_SCENE)
+            body = assert_error(resp, 429, "too_many_requests")
+            assert resp.headers["retry-after"] == "1" and "ADAGRID_MAX_PARALLEL_UPLOADS" in body["detail"]
+            assert c.get("/v1/health").status_code == 200 and not release.is_set()  # answered meanwhile
+        finally:
+            release.set()
+            t.join(60)
+        assert first["resp"].status_code == 201
+        assert upload(c, OTHER_SCENE).status_code == 201  # the slot is free again
+
+
 def test_unknown_scene_and_render_are_404_json(client):
     assert_error(client.get("/v1/scenes/nope"), 404, "not_found")
     assert_error(client.get("/v1/renders/nope"), 404, "not_found")

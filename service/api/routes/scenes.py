@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, Response
-from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import OwnerDep, SettingsDep, StoreDep
 from service.scenes import read_upload, scene_meta
@@ -26,14 +25,21 @@ _UPLOAD_DOC = {
     response_model=ScenePublic,
     status_code=201,
     responses={200: {"model": ScenePublic, "description": "the same scene was uploaded before"},
-               413: {"model": ErrorPublic}, 422: {"model": ErrorPublic}},
+               413: {"model": ErrorPublic}, 422: {"model": ErrorPublic},
+               429: {"model": ErrorPublic, "description": "too many uploads at once: retry after Retry-After s"}},
     openapi_extra=_UPLOAD_DOC,
 )
 async def upload_scene(request: Request, response: Response, owner: OwnerDep, settings: SettingsDep,
                        store: StoreDep, filename: str | None = None) -> ScenePublic:
-    """Upload a scene once; its id is the canonical content hash."""
-    data, name = await read_upload(request, settings.max_upload_bytes, filename)
-    scene = await run_in_threadpool(_load, data, name, settings.max_prims, settings.max_polygon_vertices)
+    """Upload a scene once; its id is the upload's (content hash and camera).
+    429 with Retry-After while max_parallel_uploads uploads are being read."""
+    gate = request.app.state.uploads
+    gate.enter()
+    try:
+        data, name = await read_upload(request, settings.max_upload_bytes, filename)
+        scene = await gate.run(_load, data, name, settings.max_prims, settings.max_polygon_vertices)
+    finally:
+        gate.leave()
     meta = scene_meta(scene, name)
     if not store.add_scene(owner, meta["scene_id"], data, name, meta):
         response.status_code = 200
