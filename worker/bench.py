@@ -89,7 +89,7 @@ class _Workers:
 
         self.procs = [
             subprocess.Popen([sys.executable, "-m", "core.cli", "worker", "--redis", url, "--queue", queue,
-                              "--name", f"bench-{count}x{threads}-{k}", "--threads", str(threads)],
+                              "--name", f"bench-{count}x{threads}-{k}", "--processes", "1", "--threads", str(threads)],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             for k in range(count)
         ]

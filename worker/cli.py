@@ -2,9 +2,9 @@
 
 By default one worker process per core, each tracing on one thread
 (``--processes`` = the CPU count, ``--threads`` = cores / processes): on 2
-cores two one-thread workers rendered the teapot 1.99x faster than one, and
-one two-thread worker 1.56x (``python -m worker.bench``, part 3): separate
-processes share no interpreter lock and no batch boundaries.  Processes times
+cores two one-thread workers rendered the teapot 1.41-1.99x faster than one,
+and one two-thread worker 1.31-1.56x (three runs of ``python -m worker.bench``,
+part 3): separate processes share no interpreter lock and no batch boundaries.  Processes times
 threads never exceed the cores unless asked.  The first worker runs in this
 process; the others are its children, stopped with it (on Linux even when it
 is killed: they get SIGKILL when their parent dies).

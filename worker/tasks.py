@@ -353,7 +353,10 @@ def trace_tiles(spec_key: str) -> dict:
             return index, rects[index], rgb, stats, time.perf_counter() - t0
 
         while current or ahead is not None:
-            done = [f.result() for f in [pool.submit(trace_one, i, ahead) for i in current]]
+            if STATE.trace_threads == 1:  # no hand-over to a pool thread per tile (~0.1 ms)
+                done = [trace_one(i, ahead) for i in current]
+            else:
+                done = [f.result() for f in [pool.submit(trace_one, i, ahead) for i in current]]
             results = [r for r in done if r is not None]
             for r in results:
                 traced.append(r[0])
