@@ -33,13 +33,12 @@ CHUNKS_PER_WORKER = 32
 MAX_CHUNK = 1024
 
 
-def split(n: int, threads: int | None = None) -> tuple[int, int, int]:
-    """``(chunk, n_chunks, workers)`` for a batch of ``n`` items over
-    ``threads`` threads (default: numba's current count).  ``n_chunks`` =
-    ceil(n / chunk), ``workers`` = min(threads, n_chunks), both 0 when n is 0."""
+def split(n: int, threads: int | None = None) -> tuple[int, int]:
+    """``(chunk, workers)`` for a batch of ``n`` items over ``threads`` threads
+    (default: numba's current count): ``workers`` = min(threads, the number of
+    chunks), 0 when n is 0.  The kernels derive the chunk count themselves."""
     threads = numba.get_num_threads() if threads is None else int(threads)
     if n <= 0:
-        return MIN_CHUNK, 0, 0
+        return MIN_CHUNK, 0
     chunk = min(MAX_CHUNK, max(MIN_CHUNK, -(-n // (CHUNKS_PER_WORKER * max(1, threads)))))
-    n_chunks = -(-n // chunk)
-    return chunk, n_chunks, max(1, min(threads, n_chunks))
+    return chunk, max(1, min(threads, -(-n // chunk)))

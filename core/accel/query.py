@@ -220,7 +220,7 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     n = len(o)
     out_t = np.empty(n)
     out_p = np.empty(n, np.int64)
-    chunk, _, workers = split(n)
+    chunk, workers = split(n)
     worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
         if workers == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
@@ -253,7 +253,7 @@ def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, co
     geom = geometry_of(scene)
     n = len(o)
     out = np.zeros(n, np.bool_)
-    chunk, _, workers = split(n)
+    chunk, workers = split(n)
     worker_counters = np.zeros((workers, NSTATS), np.int64)
     if n:
         if workers == 1:

@@ -141,7 +141,7 @@ class _Tracer:
             return rgb
         mats, prim_mat, lights, bg = self.arrays
         with _threads_for(n):
-            chunk, _, workers = split(n)
+            chunk, workers = split(n)
             counts = np.zeros((workers, NCOUNTS), np.int64)
             trace_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
                           np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
@@ -158,7 +158,7 @@ class _Tracer:
         if n == 0:
             return prim
         with _threads_for(n):
-            chunk, _, workers = split(n)
+            chunk, workers = split(n)
             counts = np.zeros((workers, NCOUNTS), np.int64)
             prims_points(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
                           np.ascontiguousarray(owned), chunk, prim, counts)

@@ -114,7 +114,7 @@ def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: 
 
     n_pts = nx * ny
     # The schedule only spreads work over threads; no result depends on it.
-    chunk, _, workers = split(n_pts)
+    chunk, workers = split(n_pts)
     rgb = np.zeros((n_pts, 3))
     counts = np.zeros((workers, NCOUNTS), np.int64)
     # Imported here so that stats, tiling and options load without the traversal kernels.
