@@ -93,6 +93,7 @@ class RQExecutor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._token = secrets.token_hex(8)
+        self._workerless_since: float | None = None  #: when the watchdog last saw no live worker come
 
     # -- the executor interface ----------------------------------------------
     def start(self) -> None:
@@ -182,6 +183,7 @@ class RQExecutor:
             timeout=s.job_timeout_s,
             result_ttl=0,  # the result lives in our keys; finished jobs need not stay
             failure_ttl=s.result_ttl_s,
+            ttl=s.job_timeout_s + s.result_ttl_s,  # worker.tasks.job_ttl_s: a record never outlives its use
             retry=Retry(max=s.max_attempts - 1) if s.max_attempts > 1 else None,
             description=f"adagrid render {spec['render_id']} {unit}",
         )
@@ -234,8 +236,14 @@ class RQExecutor:
         requeued = 0
         queued = None  # unit names of queued jobs, read once per pass when needed
         active = self.store.render_keys("_")["active"]
-        for raw in self.redis.smembers(active):
+        renders = self.redis.smembers(active)
+        stranded = self._stranded(now) if renders else None
+        for raw in renders:
             rid = raw.decode()
+            if stranded and self.store.transition(rid, "failed", _LIVE):
+                self.store.update_render(rid, error=stranded, finished=now)
+                self.redis.srem(active, rid)
+                continue
             spec_raw = self.redis.get(self.store.render_keys(rid)["spec"])
             status, last = self.redis.hmget(self.store.render_key(rid), "status", "last_progress")
             if spec_raw is None or status is None or status.decode() in TERMINAL:
@@ -280,6 +288,21 @@ class RQExecutor:
                     requeued += 1
             self.redis.hset(self.store.render_key(rid), "last_progress", now)
         return requeued
+
+    def _stranded(self, now: float) -> str | None:
+        """Why every live render must fail now -- no worker has been alive for
+        ``Settings.no_worker_timeout_s`` -- or None while one is, or was lately."""
+        if self.health().get("count", 0) > 0:
+            self._workerless_since = None
+            return None
+        if self._workerless_since is None:
+            self._workerless_since = now
+        waited = now - self._workerless_since
+        if waited < self.settings.no_worker_timeout_s:
+            return None
+        return (f"no worker has been alive on queue {self.queue.name!r} for {waited:.0f} s "
+                f"(ADAGRID_NO_WORKER_TIMEOUT_S = {self.settings.no_worker_timeout_s:g}): start one with "
+                f"`adagrid worker --redis URL --queue {self.queue.name}`, then render again")
 
     def _queued_units(self) -> dict[str, set[str]]:
         """render id -> kinds of its jobs waiting in the queue ("slot", "stitch")."""

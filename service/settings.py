@@ -79,6 +79,10 @@ class Settings(BaseSettings):
     (``--heartbeat`` / ADAGRID_WORKER_HEARTBEAT_S: keep it well under this), so
     a killed worker drops out of the count within this bound, not after RQ's
     registry expiry (worker_ttl + 60 s, 8 minutes by default)."""
+    no_worker_timeout_s: float = Field(300.0, gt=0)
+    """Redis: a live render fails, saying why, once no worker has been alive
+    (GET /v1/health's count 0) for this long; until then it waits, queued,
+    and health answers 503.  Workers that come back within it pick it up."""
     slots_per_render: int = Field(32, ge=1)
     """Redis: tracing-slot jobs enqueued per render; each pulls tiles until none are
     left, so this caps how many workers share one render."""

@@ -110,22 +110,116 @@ def _spawn(args, count: int, threads: int) -> list:
 
 
 def _serve(args, redis, name: str, every: float, threads: int, log) -> None:
-    from rq import Queue, SimpleWorker
+    """Warm the kernels, then work the queue until asked to stop, riding out
+    Redis outages: RQ's worker loop quits when Redis fails under a job (its
+    idle wait retries by itself), so this loop waits for Redis with backoff
+    and starts the worker again under the same name, with a fresh
+    registration.  The tiles the lost job held come back through their leases
+    (a Redis with persistence) or went with the render (one without)."""
+    from redis.exceptions import RedisError
+    from rq import Queue
     from rq.serializers import JSONSerializer
 
     from core.render.tiles import num_threads
     from worker.lease import Heartbeat
-    from worker.tasks import warm_up
+    from worker.tasks import STOPPING, warm_up
 
+    _stop_on_signals(STOPPING)
     with num_threads(min(threads, _numba_threads())):
         log.info("warming numba kernels ...")
         log.info("kernels ready in %.2f s", warm_up())
         queue = Queue(name, connection=redis, serializer=JSONSerializer)
         if args.name:
             _take_over(redis, args.name, every, log)
-        w = SimpleWorker([queue], connection=redis, serializer=JSONSerializer, name=args.name)
-        with Heartbeat(w, every):
-            w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
+        worker_name, Worker = args.name, _worker_class()
+        while not STOPPING.is_set():
+            w = Worker([queue], connection=redis, serializer=JSONSerializer, name=worker_name)
+            worker_name = w.name  # a reconnected worker keeps its name
+            failed = None
+            try:
+                with Heartbeat(w, every):
+                    w.work(burst=args.burst, with_scheduler=False, logging_level="INFO" if args.verbose else "WARNING")
+            except RedisError as err:  # RQ's teardown after a failure under a job
+                failed = err
+            _stop_on_signals(STOPPING)  # RQ's handlers stay installed after work() returns
+            if STOPPING.is_set() or (args.burst and failed is None):
+                return
+            log.warning("worker %s: its loop ended (%s); waiting for Redis, then starting again", w.name,
+                        "Redis failed under a job" if failed is None else f"{type(failed).__name__}: {failed}")
+            STOPPING.wait(RECONNECT_S[0])  # (never a busy loop, whatever ended it)
+            if _wait_for_redis(redis, STOPPING, log):
+                _forget(w)
+
+
+def _worker_class():
+    """RQ's SimpleWorker whose warm shutdown (first SIGTERM or SIGINT) also
+    tells a running tracing slot to hand its claimed-ahead tiles back and
+    return after the batch it traces (worker.tasks.STOPPING); RQ alone waits
+    for the job, which runs until the render has no tiles left.  (Made on
+    use: the CLI loads this module for every command.)"""
+    from rq import SimpleWorker
+
+    from worker.tasks import STOPPING
+
+    class Worker(SimpleWorker):
+        def request_stop(self, signum, frame):
+            STOPPING.set()
+            super().request_stop(signum, frame)
+
+        def subscribe(self):
+            # RQ's, polling its command channel every PUBSUB_POLL_S instead of
+            # 60 s: the worker's teardown waits for that poll to return, which
+            # held an idle worker's exit on SIGTERM up to 60 s after a reconnect.
+            self.pubsub = self.connection.pubsub()
+            self.pubsub.subscribe(**{self.pubsub_channel_name: self.handle_payload})
+            self.pubsub_thread = self.pubsub.run_in_thread(sleep_time=PUBSUB_POLL_S, daemon=True,
+                                                           exception_handler=self._pubsub_exception_handler)
+
+    return Worker
+
+
+def _stop_on_signals(event) -> None:
+    """Outside RQ's work loop, SIGTERM and SIGINT just set ``event``."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: event.set())
+
+
+#: Seconds a worker's command-channel thread waits for a message before it looks again.
+PUBSUB_POLL_S = 0.5
+
+#: Seconds between Redis pings while it is down: doubling from the first to the last.
+RECONNECT_S = (0.25, 5.0)
+
+
+def _wait_for_redis(redis, stopping, log) -> bool:
+    """Ping until Redis answers (True) or ``stopping`` is set (False)."""
+    from redis.exceptions import RedisError
+
+    wait = RECONNECT_S[0]
+    while not stopping.is_set():
+        try:
+            redis.ping()
+            log.warning("Redis answers again")
+            return True
+        except RedisError:
+            stopping.wait(wait)
+            wait = min(RECONNECT_S[1], 2 * wait)
+    return False
+
+
+def _forget(w) -> None:
+    """Drop what is left of a worker's record (a Redis with persistence kept
+    it), so that its successor registers under the same name."""
+    from redis.exceptions import RedisError
+    from rq.worker_registration import unregister
+
+    if getattr(w, "pubsub_thread", None) is not None:  # its teardown failed before stopping it
+        w.pubsub_thread.stop(timeout=0.1)
+    try:
+        unregister(w)
+        w.connection.delete(w.key)
+    except RedisError:
+        pass
 
 
 #: A worker whose heartbeat is older than this many heartbeat intervals is dead.

@@ -10,6 +10,7 @@ the kernels release the GIL.
 
 from __future__ import annotations
 
+import logging
 import threading
 from contextlib import contextmanager
 
@@ -82,11 +83,19 @@ class LeaseKeeper:
             self._wake.clear()
 
 
-#: KEYS[1] the RQ worker hash, ARGV[1] timestamp, ARGV[2] ttl s: refresh
-#: ``last_heartbeat`` only while the hash exists and records no death, so a
-#: beat never creates the hash before RQ registers the worker or after it left.
+#: KEYS[1] the RQ worker hash, KEYS[2:] the registration sets RQ lists it in
+#: (``rq:workers`` and one per queue), ARGV[1] timestamp, ARGV[2] ttl s.
+#: Refresh ``last_heartbeat`` of a registered, living worker (1).  -1: the
+#: hash records the worker's death (it has left: never revive it).  0: the
+#: worker is not fully registered -- before RQ registers it at start, or
+#: after Redis lost its record (a restart without persistence; RQ's own
+#: heartbeat then leaves a hash without ``birth``) -- and nothing is written.
 BEAT_LUA = """
-if redis.call('EXISTS', KEYS[1]) == 0 or redis.call('HEXISTS', KEYS[1], 'death') == 1 then return 0 end
+if redis.call('HEXISTS', KEYS[1], 'death') == 1 then return -1 end
+if redis.call('HEXISTS', KEYS[1], 'birth') == 0 then return 0 end
+for i = 2, #KEYS do
+  if redis.call('SISMEMBER', KEYS[i], KEYS[1]) == 0 then return 0 end
+end
 redis.call('HSET', KEYS[1], 'last_heartbeat', ARGV[1])
 redis.call('EXPIRE', KEYS[1], ARGV[2])
 return 1
@@ -98,13 +107,21 @@ class Heartbeat:
     a daemon thread, also while a job runs (RQ's SimpleWorker beats only
     between jobs, and idle only every ``worker_ttl - 15`` s), so the service's
     health check can tell a live worker from a dead one by the stamp's age
-    (Settings.worker_fresh_s)."""
+    (Settings.worker_fresh_s).
+
+    It also registers the worker again when Redis has lost its record (a
+    restart without persistence, or an eviction): a worker that was
+    registered once and has not left is put back in RQ's worker sets within
+    one beat, so health counts it again while it waits for jobs."""
 
     def __init__(self, worker, every_s: float):
         from rq.utils import utcformat
+        from rq.worker_registration import REDIS_WORKER_KEYS, WORKERS_BY_QUEUE_KEY
 
         self._worker, self._every, self._format = worker, float(every_s), utcformat
         self._script = worker.connection.register_script(BEAT_LUA)
+        self._sets = [REDIS_WORKER_KEYS, *(WORKERS_BY_QUEUE_KEY % q for q in worker.queue_names())]
+        self.reregistered = 0  #: times the record was restored
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="adagrid-heartbeat", daemon=True)
 
@@ -117,12 +134,35 @@ class Heartbeat:
         self._thread.join(timeout=5)
 
     def beat(self) -> bool:
-        """One stamp now; False when the worker hash is absent or dead."""
+        """One stamp now, or the worker's record restored when Redis lost it;
+        False when the worker is not registered (yet) or has left."""
         from datetime import datetime, timezone
 
         ttl = int(self._worker.worker_ttl + 60)
         stamp = self._format(datetime.now(timezone.utc))
-        return bool(self._script(keys=[self._worker.key], args=[stamp, ttl]))
+        state = int(self._script(keys=[self._worker.key, *self._sets], args=[stamp, ttl]))
+        if state == 0 and self._worker.birth_date is not None:  # RQ registered it: the loss is Redis'
+            self._restore()
+            return True
+        return state == 1
+
+    def _restore(self) -> None:
+        """RQ's ``register_birth`` without its refusal of a name whose record
+        exists (a lost record can be half there: RQ's heartbeat re-creates the
+        hash with ``last_heartbeat`` only)."""
+        from rq.utils import now
+        from rq.worker_registration import register
+
+        w = self._worker
+        with w.connection.pipeline() as pipe:
+            pipe.delete(w.key)
+            w.last_heartbeat = now()
+            pipe.hset(w.key, mapping=w.serialize())
+            register(w, pipe)
+            pipe.expire(w.key, int(w.worker_ttl + 60))
+            pipe.execute()
+        self.reregistered += 1
+        logging.getLogger("adagrid.worker").warning("worker %s: Redis had lost its record; registered again", w.name)
 
     def _run(self) -> None:
         while not self._stop.wait(self._every):

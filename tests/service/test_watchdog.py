@@ -138,3 +138,36 @@ def test_a_live_render_keeps_its_keys_past_the_result_ttl(setup):
     for key in (keys["state"], keys["spec"], keys["todo"], f"{keys['tile']}0"):
         assert redis.ttl(key) > ttl // 2, key
     assert client.get(f"/v1/renders/{rid}").status_code == 200
+
+
+def test_a_render_without_any_live_worker_fails_after_the_bound_saying_why(setup):
+    """No worker serves the queue: the render waits (health says 503) until
+    no_worker_timeout_s has passed with none, then fails with the fix."""
+    redis, ex, client, rid, keys = setup
+    bound = ex.settings.no_worker_timeout_s
+    t0 = time.time()
+    ex.scan(now=t0)
+    time.sleep(0.06)  # the scan lock expires
+    ex.scan(now=t0 + bound / 2)
+    assert client.get(f"/v1/renders/{rid}").json()["status"] == "queued"
+    time.sleep(0.06)
+    ex.scan(now=t0 + bound + 1)
+    body = client.get(f"/v1/renders/{rid}").json()
+    assert body["status"] == "failed", body
+    assert "no worker has been alive" in body["error"] and "adagrid worker" in body["error"]
+    assert not redis.sismember(keys["active"], rid)
+
+
+def test_a_render_redis_lost_reads_as_failed_not_missing(setup):
+    """Redis restarted without persistence (here: the render's keys deleted):
+    the API that accepted the render reports it failed, with the reason, to
+    its owner only; a render id it never accepted stays a 404."""
+    redis, ex, client, rid, keys = setup
+    redis.delete(keys["state"], keys["spec"], keys["todo"])
+    body = client.get(f"/v1/renders/{rid}").json()
+    assert body["status"] == "failed" and "Redis lost this render" in body["error"], body
+    assert client.get(f"/v1/renders/{rid}/image.png").status_code == 404
+    assert client.delete(f"/v1/renders/{rid}").status_code == 409  # nothing left to cancel
+    assert client.get(f"/v1/renders/{uuid.uuid4().hex}").status_code == 404
+    # Another tenant never learns of it.
+    assert ex.store.render_state("someone-else", rid) is None

@@ -1,11 +1,11 @@
 """Leases and the worker heartbeat against real Redis (tests.worker.conftest): a held
 lease is renewed by the keeper's thread until released; the heartbeat
-refreshes an RQ worker's ``last_heartbeat`` and never creates or revives the hash."""
+refreshes an RQ worker's ``last_heartbeat``, registers it again when Redis lost
+its record, and never creates the record before RQ's birth or revives a dead worker's."""
 
 from __future__ import annotations
 
 import time
-from types import SimpleNamespace
 
 from rq.utils import utcparse
 
@@ -46,19 +46,35 @@ def test_a_lease_taken_without_a_hold_block_is_renewed_until_released():
         drop_keys(redis, f"{RUN_PREFIX}lease:*")
 
 
-def test_heartbeat_refreshes_a_registered_worker_only():
+def test_heartbeat_refreshes_a_registered_worker_restores_a_lost_one_and_never_a_dead_one():
+    from rq import Queue, SimpleWorker
+
     redis = _redis_or_skip()
-    key = f"rq:worker:hb-{RUN_TAG}"
-    worker = SimpleNamespace(connection=redis, key=key, worker_ttl=40)
+    queue = f"hb-{RUN_TAG}"
+    worker = SimpleWorker([Queue(queue, connection=redis)], connection=redis, name=f"hb-{RUN_TAG}")
+    key, sets = worker.key, ("rq:workers", f"rq:workers:{queue}")
     beat = Heartbeat(worker, every_s=0.1)
-    assert not beat.beat() and not redis.exists(key)  # not registered yet: RQ's birth would refuse a partial hash
+    try:
+        assert not beat.beat() and not redis.exists(key)  # not registered yet: RQ's birth would refuse a partial hash
 
-    redis.hset(key, mapping={"birth": "2000-01-01T00:00:00.000000Z", "last_heartbeat": "2000-01-01T00:00:00.000000Z"})
-    assert beat.beat()
-    assert utcparse(redis.hget(key, "last_heartbeat").decode()).year > 2000
-    assert 40 < redis.ttl(key) <= 100
+        worker.register_birth()
+        redis.hset(key, "last_heartbeat", "2000-01-01T00:00:00.000000Z")
+        assert beat.beat()
+        assert utcparse(redis.hget(key, "last_heartbeat").decode()).year > 2000
+        assert worker.worker_ttl < redis.ttl(key) <= worker.worker_ttl + 60
 
-    redis.hset(key, "death", "2001-01-01T00:00:00.000000Z")
-    redis.hset(key, "last_heartbeat", "2000-01-01T00:00:00.000000Z")
-    assert not beat.beat() and redis.hget(key, "last_heartbeat") == b"2000-01-01T00:00:00.000000Z"
-    redis.delete(key)
+        # Redis lost the record (a restart without persistence): the beat registers it again.
+        redis.delete(key)
+        for s in sets:
+            redis.srem(s, key)
+        assert beat.beat() and beat.reregistered == 1
+        assert redis.hget(key, "birth") is not None and all(redis.sismember(s, key) for s in sets)
+
+        worker.register_death()
+        redis.hset(key, "last_heartbeat", "2000-01-01T00:00:00.000000Z")
+        assert not beat.beat() and redis.hget(key, "last_heartbeat") == b"2000-01-01T00:00:00.000000Z"
+        assert not any(redis.sismember(s, key) for s in sets)  # the dead stay dead
+    finally:
+        redis.delete(key)
+        for s in sets:
+            redis.srem(s, key)
