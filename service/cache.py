@@ -34,13 +34,20 @@ class StructureCache:
 
     ``get_or_build(key, build)`` returns ``(structure, built, build_s)``: the
     cached structure (built False, 0.0), or the result of ``build()`` run by
-    exactly one caller per key while other callers for that key wait."""
+    exactly one caller per key while other callers for that key wait.
+
+    Beside each structure it keeps the seconds its build took and the owners
+    that have had it (``own``): the bookkeeping from which
+    ``service.store.render_public`` tells each tenant only about its own use
+    of the cache (issue 16, item 5).  An entry dropped and built again starts
+    with its builder's owner alone."""
 
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
         self._lock = threading.Lock()
         self._entries: OrderedDict[str, object] = OrderedDict()
         self._building: dict[str, threading.Lock] = {}
+        self._paid: dict[str, tuple[float, set[str]]] = {}  # key -> (build seconds, owners that had it)
         self.builds = 0  #: builds run, for tests and health
 
     def get(self, key: str):
@@ -50,17 +57,32 @@ class StructureCache:
                 self._entries.move_to_end(key)
             return s
 
-    def put(self, key: str, structure) -> None:
+    def put(self, key: str, structure, build_s: float = 0.0, owner: str | None = None) -> None:
+        """Cache a structure that took ``build_s`` seconds to build for ``owner``."""
         with self._lock:
             self._entries[key] = structure
             self._entries.move_to_end(key)
+            self._paid[key] = (float(build_s), set() if owner is None else {owner})
             total = sum(s.nbytes for s in self._entries.values())
             # Keep at least the newest entry even when it alone is over budget.
             while total > self.max_bytes and len(self._entries) > 1:
-                _, old = self._entries.popitem(last=False)
+                old_key, old = self._entries.popitem(last=False)
+                self._paid.pop(old_key, None)
                 total -= old.nbytes
 
-    def get_or_build(self, key: str, build):
+    def own(self, key: str, owner: str) -> tuple[bool, float]:
+        """Record that ``owner`` has had the structure ``key``: ``(new, build_s)``,
+        new when ``owner`` had not had it before, build_s the seconds its build
+        took (an entry dropped meanwhile is new to everyone, at 0.0 s)."""
+        with self._lock:
+            build_s, owners = self._paid.get(key, (0.0, set()))
+            new = owner not in owners
+            owners.add(owner)
+            return new, build_s
+
+    def get_or_build(self, key: str, build, owner: str | None = None):
+        # ``owner``: whose render builds, recorded as the structure appears
+        # (a waiter of the same owner must not count as its first use).
         s = self.get(key)
         if s is not None:
             return s, False, 0.0
@@ -73,7 +95,7 @@ class StructureCache:
             t0 = time.perf_counter()
             s = build()
             seconds = time.perf_counter() - t0
-            self.put(key, s)
+            self.put(key, s, seconds, owner)
             with self._lock:
                 self.builds += 1
                 self._building.pop(key, None)

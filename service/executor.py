@@ -128,10 +128,14 @@ class EmbeddedExecutor:
         hit = self.cache.get(plan.structure_key) is not None
         if not hit and not store.transition(rid, "building", ("queued",)):
             return  # cancelled while queued
+        owner = store.render_state(None, rid)["owner"]
         structure, built, build_s = self.cache.get_or_build(
-            plan.structure_key, lambda: build_accel(scene, plan.kind, **plan.params)
+            plan.structure_key, lambda: build_accel(scene, plan.kind, **plan.params), owner
         )
-        store.update_render(rid, cache_hit=not built, build_s=build_s)
+        # The facts; service.store.render_public decides what the owner is told.
+        owner_new, structure_build_s = self.cache.own(plan.structure_key, owner)
+        store.update_render(rid, cache_hit=not built, build_s=build_s, owner_new=owner_new,
+                            structure_build_s=structure_build_s)
         if not store.transition(rid, "tracing", ("queued", "building")):
             return
 

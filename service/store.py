@@ -15,7 +15,11 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
   or render request, or when its last owner deletes it
 - ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
   tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
-  ``cache_hit`` ("1"/"0", absent until known), ``build_s trace_s stitch_s`` (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles)
+  ``cache_hit`` ("1"/"0": the structure came from the cache or was built for this render; absent until
+  known), ``owner_new`` ("1" when this render was its owner's first to have the structure) and
+  ``structure_build_s`` (then: the seconds the structure's build took), ``build_s trace_s stitch_s``
+  (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles).  What a client is told
+  of the cache is ``render_public``'s to decide (``_cache_view``)
 - ``P render:{rid}:spec``       JSON job spec, written once
 - ``P render:{rid}:todo``       list of tile indices waiting for a worker (claimed by LPOP)
 - ``P render:{rid}:done``       set of finished tile indices (SADD is idempotent: a tile run twice counts once)
@@ -27,6 +31,8 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
 - ``P render:{rid}:png``        the stitched PNG
 - ``P renders:active``          set of render ids the watchdog looks after
 - ``P struct:{key}`` / ``P struct:{key}:lock``  the structure cache (service.cache.structure_key) and its build lock
+- ``P struct:{key}:build_s``    seconds the structure's build took; ``P struct:{key}:owners`` set of the owners
+  whose renders have had it (reset to the builder's when it is built).  Both expire with the structure
 """
 
 from __future__ import annotations
@@ -54,8 +60,26 @@ return 0
 """
 
 _JSON_FIELDS = ("accel", "camera", "stats", "workers")
-_FLOAT_FIELDS = ("created", "first_start", "last_progress", "finished", "build_s", "trace_s", "stitch_s")
+_FLOAT_FIELDS = ("created", "first_start", "last_progress", "finished", "build_s", "trace_s", "stitch_s",
+                 "structure_build_s")
 _INT_FIELDS = ("tiles_total", "width", "height", "tile_size")
+
+
+def _cache_view(state: dict) -> tuple[bool | None, float]:
+    """``(cache_hit, build_s)`` as the render's owner is told them.
+
+    Structures are shared across tenants (the point of the cache), but what
+    a tenant reads must not depend on another tenant's activity (issue 16,
+    item 5).  So a structure from the cache is a hit only for an owner that
+    has had it before; to its first render of an owner new to it, the render
+    reports the build that owner would have waited for (cache_hit False,
+    build_s the seconds the structure's build took), as if it had built it.
+    The stores record the facts (``cache_hit``, ``owner_new``,
+    ``structure_build_s``); this is the one place they are combined."""
+    hit = state.get("cache_hit")
+    if hit and state.get("owner_new"):
+        return False, state.get("structure_build_s", 0.0)
+    return hit, state.get("build_s", 0.0)
 
 
 def render_public(rid: str, state: dict, now: float | None = None) -> RenderPublic:
@@ -64,9 +88,10 @@ def render_public(rid: str, state: dict, now: float | None = None) -> RenderPubl
     created = state["created"]
     first = state.get("first_start")
     finished = state.get("finished")
+    cache_hit, build_s = _cache_view(state)
     timings = Timings(
         queue_wait_s=None if first is None else max(0.0, first - created),
-        build_s=state.get("build_s", 0.0),
+        build_s=build_s,
         trace_s=state.get("trace_s", 0.0),
         stitch_s=state.get("stitch_s", 0.0),
         total_s=(finished if finished is not None else now) - created,
@@ -77,7 +102,7 @@ def render_public(rid: str, state: dict, now: float | None = None) -> RenderPubl
         status=state["status"],
         tiles_done=state.get("tiles_done", 0),
         tiles_total=state["tiles_total"],
-        cache_hit=state.get("cache_hit"),
+        cache_hit=cache_hit,
         width=state["width"],
         height=state["height"],
         tile_size=state["tile_size"],
@@ -244,7 +269,6 @@ class RedisStore:
         self.scene_ttl = int(scene_ttl_s)
         self._transition = redis.register_script(TRANSITION_LUA)
         self._delete_scene = redis.register_script(DELETE_SCENE_LUA)
-        self._accepted = _Accepted()
 
     # key names
     def scene_key(self, sid: str) -> str:
@@ -288,7 +312,9 @@ class RedisStore:
         }
 
     def structure_keys(self, key: str) -> dict[str, str]:
-        return {"structure": f"{self.prefix}struct:{key}", "structure_lock": f"{self.prefix}struct:{key}:lock"}
+        base = f"{self.prefix}struct:{key}"
+        return {"structure": base, "structure_lock": f"{base}:lock", "structure_build_s": f"{base}:build_s",
+                "structure_owners": f"{base}:owners"}
 
     # scenes
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
@@ -324,24 +350,16 @@ class RedisStore:
         pipe.set(keys["spec"], json.dumps(spec), ex=self.ttl)
         pipe.sadd(keys["active"], rid)
         pipe.execute()
-        self._accepted.add(rid, state, time.time() + self.ttl)
 
     def render_state(self, owner: str | None, rid: str) -> dict | None:
-        """The state of ``rid`` (with ``tiles_done``), None when missing or not
-        ``owner``'s.  A render this process accepted whose state Redis lost
-        before it could expire (a restart without persistence, an eviction)
-        reads as failed, saying so, rather than missing."""
         keys = self.render_keys(rid)
         pipe = self.redis.pipeline(transaction=False)
         pipe.hgetall(keys["state"])
         pipe.scard(keys["done"])
-        pipe.ttl(keys["state"])
-        raw, n_done, ttl = pipe.execute()
+        raw, n_done = pipe.execute()
         if not raw:
-            state = self._accepted.lost(rid)
-            return None if state is None or (owner is not None and state.get("owner") != owner) else state
+            return None
         state = _decode_state(raw)
-        self._accepted.seen(rid, time.time() + ttl if ttl > 0 else None)
         if owner is not None and state.get("owner") != owner:
             return None
         state["tiles_done"] = int(n_done)
@@ -382,52 +400,6 @@ class RedisStore:
         return {"configured": True, "reachable": True, "latency_ms": round(1e3 * (time.perf_counter() - t0), 3)}
 
 
-class _Accepted:
-    """The renders this API process accepted, until their state's time to
-    live in Redis runs out: a render missing from Redis before then was lost
-    by Redis (restarted without persistence, or evicting), and reads as
-    failed with the reason, not as a 404.  Another API process's renders are
-    not known here; they read as missing.  At most ``MAX`` renders are
-    remembered (the oldest forgotten first), a few hundred bytes each."""
-
-    MAX = 20_000
-
-    def __init__(self):
-        from collections import OrderedDict
-
-        self._lock = threading.Lock()
-        self._renders: OrderedDict[str, tuple[dict, float]] = OrderedDict()  # rid -> (state, expires)
-
-    def add(self, rid: str, state: dict, expires: float) -> None:
-        with self._lock:
-            self._renders[rid] = (dict(state), expires)
-            while len(self._renders) > self.MAX:
-                self._renders.popitem(last=False)
-
-    def seen(self, rid: str, expires: float | None) -> None:
-        """Redis has the state and keeps it until ``expires`` (None: no expiry)."""
-        with self._lock:
-            entry = self._renders.get(rid)
-            if entry is not None:
-                self._renders[rid] = (entry[0], float("inf") if expires is None else expires)
-
-    def lost(self, rid: str) -> dict | None:
-        """The state to report for an accepted render Redis no longer has: failed,
-        saying why; None when it was not accepted here or may have expired."""
-        now = time.time()
-        with self._lock:
-            entry = self._renders.get(rid)
-            if entry is None or now >= entry[1]:
-                self._renders.pop(rid, None)
-                return None
-        state, _ = entry
-        return dict(state, status="failed", tiles_done=0, finished=state.get("finished") or now,
-                    error="Redis lost this render's state before it expired (a Redis restart without "
-                          "persistence, or an eviction under maxmemory): render again, after uploading the "
-                          "scene again if it is gone too; run Redis with appendonly yes and maxmemory-policy "
-                          "noeviction to keep renders across restarts")
-
-
 def _decode_state(raw: dict) -> dict:
     state = {k.decode(): v.decode() for k, v in raw.items()}
     for k in _JSON_FIELDS:
@@ -439,6 +411,7 @@ def _decode_state(raw: dict) -> dict:
     for k in _INT_FIELDS:
         if k in state:
             state[k] = int(state[k])
-    if "cache_hit" in state:
-        state["cache_hit"] = state["cache_hit"] == "1"
+    for k in ("cache_hit", "owner_new"):
+        if k in state:
+            state[k] = state[k] == "1"
     return state

@@ -26,6 +26,39 @@ if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('DEL', KEYS[1]) 
 return 0
 """
 
+#: A render has its structure: keep, beside the structure, the owners whose
+#: renders had it and the seconds its build took, and give the render's state
+#: the facts service.store.render_public tells its owner from (issue 16, item
+#: 5: a tenant learns nothing of another tenant's use of the cache).
+#:
+#: KEYS: 1 owners set, 2 build seconds, 3 the structure, 4 the render state hash.
+#: ARGV: 1 the build's seconds when this render built the structure (run in the
+#: transaction that stores it: a new structure, whose owners restart with the
+#: builder's), else "", 2 the structure's TTL s.  The owner is the state's.
+#: State: a build sets cache_hit "0" and build_s; otherwise cache_hit "1" unless
+#: already set, and, when the structure is new to the owner, owner_new "1" and
+#: structure_build_s.  Returns 1 when the structure was new to the owner.
+OWNER_LUA = """
+if ARGV[1] ~= '' then
+  redis.call('SET', KEYS[2], ARGV[1], 'EX', ARGV[2])
+  redis.call('DEL', KEYS[1])
+end
+local owner = redis.call('HGET', KEYS[4], 'owner')
+if not owner then return 0 end
+local new = redis.call('SADD', KEYS[1], owner)
+local ttl = redis.call('PTTL', KEYS[3])
+if ttl > 0 then redis.call('PEXPIRE', KEYS[1], ttl) else redis.call('EXPIRE', KEYS[1], ARGV[2]) end
+if ARGV[1] ~= '' then
+  redis.call('HSET', KEYS[4], 'cache_hit', '0', 'build_s', ARGV[1])
+else
+  redis.call('HSETNX', KEYS[4], 'cache_hit', '1')
+  if new == 1 then
+    redis.call('HSET', KEYS[4], 'owner_new', '1', 'structure_build_s', redis.call('GET', KEYS[2]) or '0')
+  end
+end
+return new
+"""
+
 _POLL_S = 0.05  #: how often a waiting worker looks for the structure another builds
 
 
@@ -62,10 +95,21 @@ class ByteLRU:
         return len(self._entries)
 
 
-def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None):
+def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
+    """Run OWNER_LUA for the render of ``spec``: ``build_s`` when it built the
+    structure (on ``client``, the transaction storing it), else None."""
+    keys = spec["keys"]
+    script = redis.register_script(OWNER_LUA)
+    return script(keys=[keys["structure_owners"], keys["structure_build_s"], keys["structure"], keys["state"]],
+                  args=["" if build_s is None else repr(float(build_s)), int(spec["structure_ttl_s"])], client=client)
+
+
+def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, on_store=None):
     """The structure of ``spec`` -> ``(structure, built, build_s)``.
 
-    ``on_build()`` is called by the one worker that builds, before it builds."""
+    ``on_build()`` is called by the one worker that builds, before it builds.
+    ``on_store(pipe, build_s)`` adds commands to the transaction that stores
+    a build (``record_owner``), so they land with the structure."""
     from core.accel.serialize import CorruptStructure, structure_from_bytes, structure_to_bytes
     from core.accel.structure import build_accel
 
@@ -102,7 +146,11 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
                     t0 = time.perf_counter()
                     s = build_accel(scene, spec["kind"], **spec["params"])
                     build_s = time.perf_counter() - t0
-                    redis.set(key, structure_to_bytes(s), ex=int(spec["structure_ttl_s"]))
+                    pipe = redis.pipeline(transaction=True)
+                    pipe.set(key, structure_to_bytes(s), ex=int(spec["structure_ttl_s"]))
+                    if on_store is not None:
+                        on_store(pipe, build_s)
+                    pipe.execute()
             finally:
                 release(keys=[lock], args=[token])
             cache.put(key, s)

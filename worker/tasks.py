@@ -22,7 +22,6 @@ import json
 import logging
 import os
 import secrets
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -32,7 +31,7 @@ from rq.serializers import JSONSerializer
 
 from core.errors import AdagridError
 from worker.lease import LeaseKeeper
-from worker.structures import ByteLRU, fetch_or_build
+from worker.structures import ByteLRU, fetch_or_build, record_owner
 
 log = logging.getLogger("adagrid.worker")
 
@@ -74,7 +73,6 @@ if n > 0 then
   redis.call('DEL', unpack(leases))
   redis.call('HINCRBYFLOAT', KEYS[1], 'trace_s', ARGV[10])
   redis.call('HSET', KEYS[1], 'last_progress', ARGV[6])
-  redis.call('HSETNX', KEYS[1], 'cache_hit', '1')
 end
 local done = redis.call('SCARD', KEYS[4])
 if ARGV[9] == '1' and (status == 'queued' or status == 'building') then
@@ -110,12 +108,6 @@ for i = 2, #ARGV do
 end
 return 0
 """
-
-#: Set on a warm shutdown (the worker's first SIGTERM or SIGINT): a tracing
-#: slot stores the batch it traces, hands the tiles it claimed ahead back to
-#: the render's todo list and claims no more, so the worker exits within a
-#: batch's time (about ``batch_s``, or one long tile) and another worker takes over.
-STOPPING = threading.Event()
 
 _PIPELINE_TILES = 256  #: tile results read per round trip when stitching
 MAX_BATCH = 64  #: most tiles one batch claims (bounds one BATCH_LUA call's arguments)
@@ -212,22 +204,6 @@ def _fail(redis, spec: dict, reason: str) -> None:
     redis.srem(keys["active"], spec["render_id"])
 
 
-def job_ttl_s(spec: dict) -> int:
-    """Time to live of a job record: a job runs at most ``job_timeout_s``,
-    and its record may stay ``result_ttl_s`` after that.  RQ persists a job's
-    record when a worker starts it and expires it only when the job ends, so
-    the record of a job whose worker was killed would live for ever without
-    the EXPIRE that ``_own_record`` sets at the job's start."""
-    return int(spec["job_timeout_s"]) + int(spec["result_ttl_s"])
-
-
-def _own_record(redis, spec: dict) -> None:
-    """Give the running job's RQ record a time to live (see ``job_ttl_s``)."""
-    job = get_current_job()
-    if job is not None:
-        redis.expire(job.key, job_ttl_s(spec))
-
-
 def _final_attempt() -> bool:
     job = get_current_job()
     return job is None or not job.retries_left
@@ -240,7 +216,7 @@ def _enqueue(redis, spec: dict, unit: str, func: str, args: list) -> None:
     queue.enqueue_call(
         func, args=args,
         job_id=f"{spec['job_prefix']}{unit}-{secrets.token_hex(4)}",
-        timeout=int(spec["job_timeout_s"]), result_ttl=0, failure_ttl=int(spec["result_ttl_s"]), ttl=job_ttl_s(spec),
+        timeout=int(spec["job_timeout_s"]), result_ttl=0, failure_ttl=int(spec["result_ttl_s"]),
         retry=Retry(max=attempts - 1) if attempts > 1 else None,
         description=f"adagrid render {spec['render_id']} {unit}",
     )
@@ -337,7 +313,6 @@ def trace_tiles(spec_key: str) -> dict:
     spec = STATE.spec(redis, spec_key)
     if spec is None:
         return {"skipped": "the render expired"}
-    _own_record(redis, spec)
     keys = spec["keys"]
     name = _worker_name()
     script = redis.register_script(BATCH_LUA)
@@ -360,9 +335,10 @@ def trace_tiles(spec_key: str) -> dict:
         structure, built, build_s = fetch_or_build(
             redis, spec, scene, STATE.structures, STATE.leases,
             on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
+            on_store=lambda pipe, seconds: record_owner(redis, spec, seconds, client=pipe),
         )
-        if built:
-            redis.hset(keys["state"], mapping={"cache_hit": "0", "build_s": build_s})
+        if not built:  # a build recorded its render's cache facts as it stored the structure
+            record_owner(redis, spec)
         camera, options = _camera(spec), RenderOptions.from_dict(spec["options"])
         rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
         # The first look-ahead claim also moves the render to "tracing".
@@ -393,12 +369,8 @@ def trace_tiles(spec_key: str) -> dict:
             if untraced:
                 _end_units_now(redis, spec, [str(t) for t in untraced])
             if results:
-                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE and not STOPPING.is_set() else 0
+                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE else 0
                 ahead = STATE.writer.submit(_batch, script, spec, name, results, claim, True)
-            if STOPPING.is_set() and nxt:  # a warm shutdown: the claimed-ahead batch goes back
-                _settle(ahead)  # (once the results in flight are stored: only unstored tiles go back)
-                _abandon(redis, spec, nxt)
-                nxt = []
             current = nxt
     except AdagridError as err:  # the user's input: retrying cannot help
         _settle(ahead)
@@ -467,7 +439,6 @@ def stitch(spec_key: str) -> dict:
     spec = STATE.spec(redis, spec_key)
     if spec is None:
         return {"skipped": "the render expired"}
-    _own_record(redis, spec)
     keys, rid = spec["keys"], spec["render_id"]
     if not _transition(redis, keys["state"], "stitching", ("tracing", "queued", "building", "stitching")):
         return {"skipped": "render finished"}

@@ -61,7 +61,8 @@ def test_claims_lease_each_tile_and_stores_results_in_one_call(env):
     assert json.loads(tile[b"stats"]) == {"rays": {"eye": 1}}
     assert 0 < redis.ttl(f"{keys['tile']}1") <= 60
     assert float(redis.hget(keys["state"], "trace_s")) == pytest.approx(0.5)
-    assert redis.hget(keys["state"], "cache_hit") == b"1"
+    # cache_hit is the structure's bookkeeping (worker.structures.OWNER_LUA), not a batch's.
+    assert redis.hget(keys["state"], "cache_hit") is None
 
 
 def test_completion_is_reported_once_even_when_a_tile_is_stored_twice(env):
