@@ -269,6 +269,7 @@ class RedisStore:
         self.scene_ttl = int(scene_ttl_s)
         self._transition = redis.register_script(TRANSITION_LUA)
         self._delete_scene = redis.register_script(DELETE_SCENE_LUA)
+        self._accepted = _Accepted()
 
     # key names
     def scene_key(self, sid: str) -> str:
@@ -350,16 +351,24 @@ class RedisStore:
         pipe.set(keys["spec"], json.dumps(spec), ex=self.ttl)
         pipe.sadd(keys["active"], rid)
         pipe.execute()
+        self._accepted.add(rid, state, time.time() + self.ttl)
 
     def render_state(self, owner: str | None, rid: str) -> dict | None:
+        """The state of ``rid`` (with ``tiles_done``), None when missing or not
+        ``owner``'s.  A render this process accepted whose state Redis lost
+        before it could expire (a restart without persistence, an eviction)
+        reads as failed, saying so, rather than missing."""
         keys = self.render_keys(rid)
         pipe = self.redis.pipeline(transaction=False)
         pipe.hgetall(keys["state"])
         pipe.scard(keys["done"])
-        raw, n_done = pipe.execute()
+        pipe.ttl(keys["state"])
+        raw, n_done, ttl = pipe.execute()
         if not raw:
-            return None
+            state = self._accepted.lost(rid)
+            return None if state is None or (owner is not None and state.get("owner") != owner) else state
         state = _decode_state(raw)
+        self._accepted.seen(rid, time.time() + ttl if ttl > 0 else None)
         if owner is not None and state.get("owner") != owner:
             return None
         state["tiles_done"] = int(n_done)
@@ -398,6 +407,52 @@ class RedisStore:
         except Exception as err:  # any failure to answer is "unreachable"
             return {"configured": True, "reachable": False, "error": type(err).__name__}
         return {"configured": True, "reachable": True, "latency_ms": round(1e3 * (time.perf_counter() - t0), 3)}
+
+
+class _Accepted:
+    """The renders this API process accepted, until their state's time to
+    live in Redis runs out: a render missing from Redis before then was lost
+    by Redis (restarted without persistence, or evicting), and reads as
+    failed with the reason, not as a 404.  Another API process's renders are
+    not known here; they read as missing.  At most ``MAX`` renders are
+    remembered (the oldest forgotten first), a few hundred bytes each."""
+
+    MAX = 20_000
+
+    def __init__(self):
+        from collections import OrderedDict
+
+        self._lock = threading.Lock()
+        self._renders: OrderedDict[str, tuple[dict, float]] = OrderedDict()  # rid -> (state, expires)
+
+    def add(self, rid: str, state: dict, expires: float) -> None:
+        with self._lock:
+            self._renders[rid] = (dict(state), expires)
+            while len(self._renders) > self.MAX:
+                self._renders.popitem(last=False)
+
+    def seen(self, rid: str, expires: float | None) -> None:
+        """Redis has the state and keeps it until ``expires`` (None: no expiry)."""
+        with self._lock:
+            entry = self._renders.get(rid)
+            if entry is not None:
+                self._renders[rid] = (entry[0], float("inf") if expires is None else expires)
+
+    def lost(self, rid: str) -> dict | None:
+        """The state to report for an accepted render Redis no longer has: failed,
+        saying why; None when it was not accepted here or may have expired."""
+        now = time.time()
+        with self._lock:
+            entry = self._renders.get(rid)
+            if entry is None or now >= entry[1]:
+                self._renders.pop(rid, None)
+                return None
+        state, _ = entry
+        return dict(state, status="failed", tiles_done=0, finished=state.get("finished") or now,
+                    error="Redis lost this render's state before it expired (a Redis restart without "
+                          "persistence, or an eviction under maxmemory): render again, after uploading the "
+                          "scene again if it is gone too; run Redis with appendonly yes and maxmemory-policy "
+                          "noeviction to keep renders across restarts")
 
 
 def _decode_state(raw: dict) -> dict:

@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import secrets
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -108,6 +109,12 @@ for i = 2, #ARGV do
 end
 return 0
 """
+
+#: Set on a warm shutdown (the worker's first SIGTERM or SIGINT): a tracing
+#: slot stores the batch it traces, hands the tiles it claimed ahead back to
+#: the render's todo list and claims no more, so the worker exits within a
+#: batch's time (about ``batch_s``, or one long tile) and another worker takes over.
+STOPPING = threading.Event()
 
 _PIPELINE_TILES = 256  #: tile results read per round trip when stitching
 MAX_BATCH = 64  #: most tiles one batch claims (bounds one BATCH_LUA call's arguments)
@@ -204,6 +211,22 @@ def _fail(redis, spec: dict, reason: str) -> None:
     redis.srem(keys["active"], spec["render_id"])
 
 
+def job_ttl_s(spec: dict) -> int:
+    """Time to live of a job record: a job runs at most ``job_timeout_s``,
+    and its record may stay ``result_ttl_s`` after that.  RQ persists a job's
+    record when a worker starts it and expires it only when the job ends, so
+    the record of a job whose worker was killed would live for ever without
+    the EXPIRE that ``_own_record`` sets at the job's start."""
+    return int(spec["job_timeout_s"]) + int(spec["result_ttl_s"])
+
+
+def _own_record(redis, spec: dict) -> None:
+    """Give the running job's RQ record a time to live (see ``job_ttl_s``)."""
+    job = get_current_job()
+    if job is not None:
+        redis.expire(job.key, job_ttl_s(spec))
+
+
 def _final_attempt() -> bool:
     job = get_current_job()
     return job is None or not job.retries_left
@@ -216,7 +239,7 @@ def _enqueue(redis, spec: dict, unit: str, func: str, args: list) -> None:
     queue.enqueue_call(
         func, args=args,
         job_id=f"{spec['job_prefix']}{unit}-{secrets.token_hex(4)}",
-        timeout=int(spec["job_timeout_s"]), result_ttl=0, failure_ttl=int(spec["result_ttl_s"]),
+        timeout=int(spec["job_timeout_s"]), result_ttl=0, failure_ttl=int(spec["result_ttl_s"]), ttl=job_ttl_s(spec),
         retry=Retry(max=attempts - 1) if attempts > 1 else None,
         description=f"adagrid render {spec['render_id']} {unit}",
     )
@@ -313,6 +336,7 @@ def trace_tiles(spec_key: str) -> dict:
     spec = STATE.spec(redis, spec_key)
     if spec is None:
         return {"skipped": "the render expired"}
+    _own_record(redis, spec)
     keys = spec["keys"]
     name = _worker_name()
     script = redis.register_script(BATCH_LUA)
@@ -369,8 +393,12 @@ def trace_tiles(spec_key: str) -> dict:
             if untraced:
                 _end_units_now(redis, spec, [str(t) for t in untraced])
             if results:
-                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE else 0
+                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE and not STOPPING.is_set() else 0
                 ahead = STATE.writer.submit(_batch, script, spec, name, results, claim, True)
+            if STOPPING.is_set() and nxt:  # a warm shutdown: the claimed-ahead batch goes back
+                _settle(ahead)  # (once the results in flight are stored: only unstored tiles go back)
+                _abandon(redis, spec, nxt)
+                nxt = []
             current = nxt
     except AdagridError as err:  # the user's input: retrying cannot help
         _settle(ahead)
@@ -439,6 +467,7 @@ def stitch(spec_key: str) -> dict:
     spec = STATE.spec(redis, spec_key)
     if spec is None:
         return {"skipped": "the render expired"}
+    _own_record(redis, spec)
     keys, rid = spec["keys"], spec["render_id"]
     if not _transition(redis, keys["state"], "stitching", ("tracing", "queued", "building", "stitching")):
         return {"skipped": "render finished"}
