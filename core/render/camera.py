@@ -47,6 +47,7 @@ crosses the plane at distance ``hither`` along the view direction, that is at
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
@@ -185,3 +186,46 @@ def framing_camera(scene, width: int = 512, height: int = 512, angle: float = 45
         eye=tuple(map(float, eye)), at=tuple(map(float, centre)), up=(0.0, 0.0, 1.0),
         angle=float(angle), hither=radius * 1e-4, width=int(width), height=int(height),
     )
+
+
+def orbit_cameras(base: Camera, frames: int, centre=None, radius: float | None = None,
+                  elevation: float | None = None) -> list[Camera]:
+    """``frames`` views on a circle about the axis ``base.up`` through
+    ``centre``, each looking at ``centre`` with ``base``'s up, angle, hither
+    and size: a turntable.
+
+    Defaults come from ``base``: the centre is its ``at``, the radius its
+    eye's distance from the centre, the elevation (degrees above the plane
+    perpendicular to ``up``) its eye's, and frame 0 sits at its eye's azimuth.
+    Frame k is ``360 k / frames`` degrees further, counter-clockwise seen from
+    ``up``.  AdagridError for a circle no camera can look from (zero radius,
+    elevation at or beyond +-90 degrees)."""
+    frames = int(frames)
+    if frames < 1:
+        raise AdagridError(f"orbit: {frames} frames; give at least 1")
+    c = np.asarray(base.at if centre is None else centre, dtype=np.float64).reshape(3)
+    axis = _unit(np.asarray(base.up, dtype=np.float64).reshape(3), "up")
+    v = np.asarray(base.eye, dtype=np.float64).reshape(3) - c
+    r = float(np.sqrt(v @ v)) if radius is None else float(radius)
+    if not (math.isfinite(r) and r > 0.0):
+        raise AdagridError(f"orbit: radius {r} must be a finite distance > 0 (the eye sits on the centre)")
+    height = float(v @ axis)
+    flat = v - height * axis
+    if elevation is None:
+        elevation = math.degrees(math.atan2(height, float(np.sqrt(flat @ flat))))
+    if not (-90.0 < float(elevation) < 90.0):
+        raise AdagridError(f"orbit: elevation {elevation} must lie strictly between -90 and 90 degrees "
+                           "(at the poles the view runs along up)")
+    if float(np.sqrt(flat @ flat)) <= 1e-12 * max(r, 1.0):  # the eye above the centre: any azimuth 0
+        flat = np.cross(axis, [1.0, 0.0, 0.0])
+        if float(np.sqrt(flat @ flat)) < 1e-6:
+            flat = np.cross(axis, [0.0, 1.0, 0.0])
+    e1 = flat / float(np.sqrt(flat @ flat))
+    e2 = np.cross(axis, e1)
+    el = math.radians(float(elevation))
+    cams = []
+    for k in range(frames):
+        az = 2.0 * math.pi * k / frames
+        eye = c + r * (math.cos(el) * (math.cos(az) * e1 + math.sin(az) * e2) + math.sin(el) * axis)
+        cams.append(replace(base, eye=tuple(map(float, eye)), at=tuple(map(float, c))))
+    return cams

@@ -37,6 +37,14 @@ def register(subparsers) -> None:
     p.add_argument("--tile", type=int, default=64, help="tile size in pixels (default 64)")
     p.add_argument("--stats", metavar="FILE.json", help="write ray statistics and timings as JSON")
     p.add_argument("--threads", type=int, help="numba threads (default: all CPUs)")
+    o = p.add_argument_group("turntable", "--orbit N renders N views around the scene with one structure and "
+                             "writes them as one looping animation to -o (.png: animated PNG, .gif: GIF)")
+    o.add_argument("--orbit", type=int, metavar="N", help="frames of a full turn about the camera's up axis")
+    o.add_argument("--elevation", type=float, metavar="DEG",
+                   help="degrees above the plane perpendicular to up (default: the camera's)")
+    o.add_argument("--radius", type=float, help="distance from the look-at point (default: the camera's)")
+    o.add_argument("--fps", type=float, default=12.0, help="frames per second of the animation (default 12)")
+    o.add_argument("--frames-dir", metavar="DIR", help="also write each frame as DIR/frame-NNN.png")
     p.set_defaults(func=run)
 
 
@@ -94,6 +102,8 @@ def run(args) -> int:
                 f"render: --reference {args.reference} is {reference.shape[1]}x{reference.shape[0]} but the image "
                 f"is {camera.width}x{camera.height}; give a reference of the same size (or --width/--height)"
             )
+        if args.orbit is not None:
+            return _orbit(args, scene, structure, camera, options, t2 - t1)
         rgb, stats = render_image(scene, structure, camera, options, tile=args.tile,
                                   progress=sys.stderr.isatty(), reference=reference)
         t3 = time.perf_counter()
@@ -125,4 +135,48 @@ def run(args) -> int:
         e = stats["error"]
         print(f"error against {args.reference}: PSNR {e['psnr_db']:.2f} dB, RMSE {e['rmse']:.5f}, "
               f"max {e['max_abs']:.4f}, {100 * e['frac_over_1_255']:.2f} % of pixels off by > 1/255", file=sys.stderr)
+    return 0
+
+
+def _orbit(args, scene, structure, camera, options, build_s: float) -> int:
+    """``--orbit N``: N frames around the scene on the one structure, as one
+    animation (and each frame's PNG with --frames-dir)."""
+    from core.render.camera import camera_frame, orbit_cameras
+    from core.render.image import ANIMATION_FORMATS, animation_bytes, to_8bit, to_png
+    from core.render.stats import merge_stats
+    from core.render.tiles import render_image
+
+    suffix = Path(args.output).suffix.lower()
+    if suffix not in ANIMATION_FORMATS:
+        raise AdagridError(f"render --orbit: {args.output} is neither .png (animated PNG) nor .gif: "
+                           "name the animation NAME.png or NAME.gif")
+    if args.reference:
+        raise AdagridError("render --orbit: --reference compares one view; leave it out of a turntable")
+    cameras = orbit_cameras(camera, args.orbit, radius=args.radius, elevation=args.elevation)
+    for cam in cameras:
+        camera_frame(cam, options.sampling)  # every view checked before the first is traced
+    frames_dir = Path(args.frames_dir) if args.frames_dir else None
+    if frames_dir is not None:
+        frames_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    frames, total = [], None
+    for k, cam in enumerate(cameras):
+        rgb, stats = render_image(scene, structure, cam, options, tile=args.tile)
+        frames.append(to_8bit(rgb))
+        total = stats if total is None else merge_stats(total, stats)
+        if frames_dir is not None:
+            to_png(rgb, frames_dir / f"frame-{k:03d}.png")
+        if sys.stderr.isatty():
+            print(f"\rframe {k + 1}/{len(cameras)}", end="", file=sys.stderr)
+    trace_s = time.perf_counter() - t0
+    Path(args.output).write_bytes(animation_bytes(frames, suffix, args.fps))
+    if args.stats:
+        report = {"scene": str(args.scene), "image": {"width": camera.width, "height": camera.height,
+                                                      "tile": args.tile, "frames": len(cameras)},
+                  "options": options.to_dict(), **total,
+                  "timing": {"build_s": build_s, "trace_s": trace_s},
+                  "structure": structure_info(structure)}
+        Path(args.stats).write_text(dumps(report, indent=2) + "\n")
+    print(f"{args.output}: {len(cameras)} frames of {camera.width}x{camera.height}, {structure.kind}, one build "
+          f"({build_s:.2f} s), traced in {trace_s:.2f} s", file=sys.stderr)
     return 0

@@ -46,3 +46,28 @@ def to_png(rgb: np.ndarray, path) -> Path:
     path = Path(path)
     path.write_bytes(png_bytes(rgb))
     return path
+
+
+#: Animation formats by file suffix: an animated PNG (lossless, every frame's
+#: pixels exactly the single render's) or a GIF (256 colours a frame).
+ANIMATION_FORMATS = {".png": "PNG", ".apng": "PNG", ".gif": "GIF"}
+
+
+def animation_bytes(frames, fmt: str = "png", fps: float = 12.0) -> bytes:
+    """One looping animation of ``frames`` (uint8 (H, W, 3) arrays, e.g.
+    ``to_8bit`` of renders, all one size): ``fmt`` "png" (APNG) or "gif"."""
+    kind = ANIMATION_FORMATS.get("." + fmt.lower().lstrip("."))
+    if kind is None:
+        raise ValueError(f"animation format {fmt!r}: choose png or gif")
+    if not frames:
+        raise ValueError("an animation needs at least one frame")
+    if not (fps > 0):
+        raise ValueError(f"fps {fps}: give a positive frame rate")
+    images = [Image.fromarray(np.ascontiguousarray(f, dtype=np.uint8), "RGB") for f in frames]
+    if len({im.size for im in images}) != 1:
+        raise ValueError("the frames of an animation must all have one size")
+    buf = io.BytesIO()
+    extra = {"compress_level": PNG_COMPRESS_LEVEL} if kind == "PNG" else {}
+    images[0].save(buf, format=kind, save_all=True, append_images=images[1:], duration=round(1000.0 / fps),
+                   loop=0, **extra)
+    return buf.getvalue()
