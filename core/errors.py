@@ -32,3 +32,19 @@ class LimitError(AdagridError):
     def __init__(self, message: str, *, limit: str):
         self.limit = limit
         super().__init__(message)
+
+
+class Cancelled(Exception):
+    """Long work (a structure build) stopped because its caller said so.
+
+    Neither a user mistake nor a fault, so deliberately not an AdagridError:
+    the caller stops, stores nothing and fails nothing (a render cancelled
+    mid-build stays ``cancelled``; a worker's job returns, not retried)."""
+
+
+def stop_if(cancelled, during: str) -> None:
+    """Raise Cancelled when ``cancelled`` (a callable taking nothing, or None)
+    returns true.  Long work calls it between its phases, so a cancel is seen
+    within the longest phase; ``during`` names the phase for the message."""
+    if cancelled is not None and cancelled():
+        raise Cancelled(f"cancelled during {during}")

@@ -39,6 +39,7 @@ from core.accel._grid_build import (
 )
 from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
 from core.accel.params import flag, number, whole
+from core.errors import stop_if
 
 #: Default cap on the voxels of all grids together (the regular grid's cap on its one grid).
 DEFAULT_MAX_CELLS = MAX_CELLS
@@ -57,6 +58,7 @@ def build(
     max_cells: int = DEFAULT_MAX_CELLS,
     merge_by_density: bool = True,
     big_item: float = 0.25,
+    cancelled=None,
 ) -> tuple[Accel, dict]:
     """Build adaptive grids over ``scene``; returns (Accel of KIND_GRID, stats).
 
@@ -106,6 +108,10 @@ def build(
     stats: build time per stage (``time_*_s``), the counts of each step, and
     ``peak_build_bytes`` (an estimate: the largest sum of the arrays alive at
     once during the build).
+
+    ``cancelled`` (core.accel.structure.BUILD_HOOKS, not a parameter) is asked
+    after every step, merge pass and local grid; once it returns true the
+    build raises core.errors.Cancelled.
     """
     p = check_params(f=f, m=m, max_objects=max_objects, max_levels=max_levels, orphans=orphans,
                      density=density, max_cells=max_cells, merge_by_density=merge_by_density, big_item=big_item)
@@ -138,7 +144,9 @@ def build(
     clock.lap("time_start_boxes_s")
 
     # 2. Merging (Eq. 1, 2).
-    cbox, ccount, remap, passes = merge_boxes(sbox, scount, root, f, amax, by_density=p["merge_by_density"])
+    stop_if(cancelled, "the adaptive grids' start boxes")
+    cbox, ccount, remap, passes = merge_boxes(sbox, scount, root, f, amax, by_density=p["merge_by_density"],
+                                              cancelled=cancelled)
     cluster = remap[start_of]
     stats["merge_passes"] = passes
     stats["merged_boxes"] = len(cbox)
@@ -159,7 +167,8 @@ def build(
         cbox = np.concatenate([cbox, orphan_box])
         ccount = np.concatenate([ccount, [n_orphans]]).astype(np.int64)
         cluster[lonely] = len(cbox) - 1
-        cbox, ccount, remap, more = merge_boxes(cbox, ccount, root, f, amax, by_density=p["merge_by_density"])
+        cbox, ccount, remap, more = merge_boxes(cbox, ccount, root, f, amax, by_density=p["merge_by_density"],
+                                                cancelled=cancelled)
         cluster = remap[cluster]
         stats["merge_passes"] += more
     else:
@@ -168,6 +177,7 @@ def build(
     clock.lap("time_orphans_s")
 
     # 4. Hierarchy: Goldsmith & Salmon, collapsed by Eq. 3.
+    stop_if(cancelled, "the adaptive grids' orphans")
     k = len(cbox)
     area = _merge.half_areas(cbox)
     order = np.lexsort((np.arange(k), -area)).astype(np.int64)
@@ -188,8 +198,9 @@ def build(
     clock.lap("time_hierarchy_s")
 
     # 5-7. Voxelize every grid, grow subvoxel grids, flatten.
+    stop_if(cancelled, "the adaptive grids' hierarchy")
     accel, sub_count = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
-                                max_objects, max_levels, density, max_cells, p["big_item"])
+                                max_objects, max_levels, density, max_cells, p["big_item"], cancelled)
     stats["subvoxel_grids"] = sub_count
     peak.note(sum(a.nbytes for a in accel) * 2)
     stats["peak_build_bytes"] = peak.value
@@ -275,11 +286,12 @@ def _start_boxes(scene, bounds, amax) -> np.ndarray:
 
 # -- step 2 ----------------------------------------------------------------------
 
-def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_density=True):
+def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_density=True, cancelled=None):
     """Merge boxes by Eq. 1 (A / (A1 + A2) < f) and Eq. 2 (A < amax) until a
     pass over every box's ``radius`` Morton-order neighbours merges nothing.
     ``by_density`` (build's ``merge_by_density``) adds Eq. 1 on primitive
-    densities with the factor f^2 (``_merge.may_merge``).
+    densities with the factor f^2 (``_merge.may_merge``).  ``cancelled``
+    (build's) is asked before every pass.
 
     box float64 (k, 6), count int64 (k,): boxes and their primitive counts.
     Returns (box (k', 6), count (k',), remap int64 (k,) old -> new, passes).
@@ -292,6 +304,7 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
     dens = float(f) ** 2 if by_density else 0.0
     passes = 0
     while len(box) > 1:
+        stop_if(cancelled, "the adaptive grids' box merging")
         order = np.argsort(_merge.morton_codes(box, root), kind="stable").astype(np.int64)
         best, ratio = _merge.best_neighbours(order, box, area, count, radius, float(f), float(amax), dens)
         merges, step, box, area, count = _merge.merge_pass(best, ratio, box, area, count, float(f), float(amax), dens)
@@ -305,11 +318,12 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
 # -- steps 5-7 -------------------------------------------------------------------
 
 def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_levels, density, max_cells,
-             big_item):
+             big_item, cancelled=None):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
     and their subvoxel grids into one Accel.  shapes: the scene's (tri, sph,
-    cone) (_grid_build.scene_shapes)."""
+    cone) (_grid_build.scene_shapes).  ``cancelled`` (build's) is asked
+    before every local grid."""
     tri, sph, cone = shapes
     # Tight boxes bottom-up, each padded (the shared rule of _grid_build), so a
     # parent holds its padded children.
@@ -332,6 +346,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
     n_sub = 0
     used = 0
     for g in range(n_local):
+        stop_if(cancelled, f"the adaptive grids' voxelization (local grid {g} of {n_local})")
         prims = by_grid[prim_start[g]:prim_start[g + 1]]
         kids = child_order[child_start[g]:child_start[g + 1]]
         ibox = np.ascontiguousarray(np.concatenate([bounds[prims], boxes[kids]]))

@@ -6,7 +6,8 @@ from __future__ import annotations
 from core.accel.layout import KIND_BRUTE, make_accel
 
 
-def build(scene) -> tuple:
-    """(Accel of kind KIND_BRUTE with no arrays, stats dict)."""
+def build(scene, *, cancelled=None) -> tuple:
+    """(Accel of kind KIND_BRUTE with no arrays, stats dict).  Nothing to
+    cancel (``cancelled``: core.accel.structure.BUILD_HOOKS)."""
     accel = make_accel(KIND_BRUTE)
     return accel, {"memory_bytes": int(sum(a.nbytes for a in accel)), "prims": scene.n_prims}

@@ -28,8 +28,10 @@ from core.accel.params import number, whole
 BOX_PAD = 1e-12
 
 
-def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 0.5):
+def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 0.5, cancelled=None):
     """Build a binned-SAH BVH over ``scene``; returns (Accel, stats dict).
+    The tree is one kernel call, so ``cancelled`` (core.accel.structure.BUILD_HOOKS)
+    goes unused here: build_accel asks it before and after.
 
     - ``leaf_size``: a node of at most this many primitives becomes a leaf.
     - ``bins``: SAH buckets along the split axis (pbrt uses 12; 16 here).

@@ -28,7 +28,7 @@ from core.accel._grid_build import (
 )
 from core.accel.layout import KIND_GRID, make_accel
 from core.accel.params import number, whole
-from core.errors import AdagridError
+from core.errors import AdagridError, stop_if
 
 RESOLUTIONS = ("cubic", "axis")
 
@@ -46,8 +46,10 @@ def check_params(*, resolution="cubic", density=1.0, max_cells=MAX_CELLS) -> dic
     }
 
 
-def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS) -> tuple:
-    """(Accel of kind KIND_GRID with one grid, stats dict).
+def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS,
+          cancelled=None) -> tuple:
+    """(Accel of kind KIND_GRID with one grid, stats dict).  ``cancelled``
+    (core.accel.structure.BUILD_HOOKS) is asked before the binning.
 
     stats: ``resolution`` [rx, ry, rz], ``voxels``, ``nonempty_voxels``,
     ``references`` (item list length), ``memory_bytes``."""
@@ -61,6 +63,7 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
         res = grid_resolution(box, n, density, max_cells)
     # Heavily overlapping primitives: coarsen so the item lists stay O(n).
     res = fit_refs(scene.prim_bounds(), box, *res, pad_epsilon(box), MAX_REFS_PER_ITEM * max(n, 1))
+    stop_if(cancelled, "the regular grid's binning")
     shapes = (np.arange(n, dtype=np.int64), *scene_shapes(scene))
     cell_start, items = fill_cells(scene.prim_bounds(), box, res, shapes=shapes)
     accel = make_accel(

@@ -8,10 +8,11 @@ import time
 from dataclasses import dataclass, field
 
 from core.accel.layout import Accel
-from core.errors import AdagridError
+from core.errors import AdagridError, stop_if
 
 #: name -> "module:function".  A builder takes (scene, *, params...) with the
-#: paper's defaults as keyword defaults and returns (Accel, build_stats dict).
+#: paper's defaults as keyword defaults, and the hooks below, and returns
+#: (Accel, build_stats dict).
 BUILDERS = {
     "brute": "core.accel.brute:build",
     "regular": "core.accel.regular:build",
@@ -19,6 +20,13 @@ BUILDERS = {
     "bvh": "core.accel.bvh:build",
 }
 DEFAULT_KIND = "adaptive"
+#: Keywords every builder takes that are not build parameters: they change how
+#: a build runs, never what it builds, so they are left out of ``accel_params``
+#: (and so of the cache key).  ``cancelled``: a callable taking nothing, or
+#: None; the builder calls ``core.errors.stop_if(cancelled, phase)`` between
+#: its phases (and per merge pass, per local grid), so a build stops with
+#: Cancelled within one phase of its caller's cancel.
+BUILD_HOOKS = ("cancelled",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,7 +68,7 @@ def accel_params(kind: str) -> dict:
     return {
         name: p.default
         for name, p in sig.parameters.items()
-        if p.kind is inspect.Parameter.KEYWORD_ONLY
+        if p.kind is inspect.Parameter.KEYWORD_ONLY and name not in BUILD_HOOKS
     }
 
 
@@ -82,15 +90,20 @@ def resolve_params(kind: str, params: dict | None = None) -> dict:
     return check(**full) if check is not None else full
 
 
-def build_accel(scene, kind: str = DEFAULT_KIND, **params) -> Structure:
+def build_accel(scene, kind: str = DEFAULT_KIND, *, cancelled=None, **params) -> Structure:
     """Build the structure ``kind`` over ``scene``.
 
     Unknown kinds, parameters the kind does not take and values out of range
     are rejected (``resolve_params``) with a message that says what is accepted.
+    ``cancelled`` (BUILD_HOOKS; not a build parameter): a callable taking
+    nothing, asked before, between the builder's phases and after, that stops
+    the build with core.errors.Cancelled once it returns true.
     """
     full = resolve_params(kind, params)
     t0 = time.perf_counter()
-    accel, stats = builder(kind)(scene, **full)
+    stop_if(cancelled, f"the {kind} build")
+    accel, stats = builder(kind)(scene, cancelled=cancelled, **full)
+    stop_if(cancelled, f"the {kind} build")  # built, but nobody wants it now
     stats = dict(stats)
     stats.setdefault("build_s", time.perf_counter() - t0)
     return Structure(kind, full, accel, scene.content_hash(), scene.n_prims, stats)
