@@ -6,7 +6,8 @@ workers keep the serialized bytes: ``core.accel.serialize``, a header with
 version, dtype/shape table and checksum; never pickle).  ``StructureCache``
 is the embedded executor's in-memory cache: least recently used entries are
 dropped past a byte budget, and concurrent renders of a new scene wait for
-one build instead of building it each.
+one build instead of building it each; the build stops once none of them
+wants it any more (every one cancelled).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from collections import OrderedDict
 
 from core.accel.layout import FORMAT_VERSION
+from core.errors import Cancelled
 
 
 def structure_key(scene_id: str, kind: str, params: dict) -> str:
@@ -33,8 +35,12 @@ class StructureCache:
     """In-memory LRU of built structures, at most ``max_bytes`` of arrays.
 
     ``get_or_build(key, build)`` returns ``(structure, built, build_s)``: the
-    cached structure (built False, 0.0), or the result of ``build()`` run by
-    exactly one caller per key while other callers for that key wait.
+    cached structure (built False, 0.0), or the result of ``build(cancelled)``
+    run by exactly one caller per key while other callers for that key wait.
+    A caller may say whether it still wants the structure (``wanted``, a
+    callable taking nothing): the build's ``cancelled()`` is true once no
+    caller waiting on the key wants it, and a caller that no longer wants it
+    gets core.errors.Cancelled rather than building it anew.
 
     Beside each structure it keeps the seconds its build took and the owners
     that have had it (``own``): the bookkeeping from which
@@ -47,6 +53,7 @@ class StructureCache:
         self._lock = threading.Lock()
         self._entries: OrderedDict[str, object] = OrderedDict()
         self._building: dict[str, threading.Lock] = {}
+        self._wanted: dict[str, list] = {}  # key -> ``wanted`` of every caller waiting on it, the builder's too
         self._paid: dict[str, tuple[float, set[str]]] = {}  # key -> (build seconds, owners that had it)
         self.builds = 0  #: builds run, for tests and health
 
@@ -80,7 +87,7 @@ class StructureCache:
             owners.add(owner)
             return new, build_s
 
-    def get_or_build(self, key: str, build, owner: str | None = None):
+    def get_or_build(self, key: str, build, owner: str | None = None, wanted=lambda: True):
         # ``owner``: whose render builds, recorded as the structure appears
         # (a waiter of the same owner must not count as its first use).
         s = self.get(key)
@@ -88,18 +95,39 @@ class StructureCache:
             return s, False, 0.0
         with self._lock:
             key_lock = self._building.setdefault(key, threading.Lock())
-        with key_lock:
-            s = self.get(key)
-            if s is not None:  # built by the caller we waited for
-                return s, False, 0.0
-            t0 = time.perf_counter()
-            s = build()
-            seconds = time.perf_counter() - t0
-            self.put(key, s, seconds, owner)
+            self._wanted.setdefault(key, []).append(wanted)
+        try:
+            with key_lock:
+                s = self.get(key)
+                if s is not None:  # built by the caller we waited for
+                    return s, False, 0.0
+                if not wanted():  # the build waited for stopped, and this caller is cancelled too
+                    raise Cancelled(f"cancelled while waiting for structure {key}")
+                t0 = time.perf_counter()
+                s = build(lambda: self._unwanted(key))
+                seconds = time.perf_counter() - t0
+                self.put(key, s, seconds, owner)
+                with self._lock:
+                    self.builds += 1
+                    self._building.pop(key, None)
+                return s, True, seconds
+        finally:
             with self._lock:
-                self.builds += 1
-                self._building.pop(key, None)
-            return s, True, seconds
+                waiting = self._wanted[key]
+                waiting.remove(wanted)
+                if not waiting:
+                    del self._wanted[key]
+
+    def busy(self, key: str) -> int:
+        """Callers building ``key`` or waiting for its build."""
+        with self._lock:
+            return len(self._wanted.get(key, ()))
+
+    def _unwanted(self, key: str) -> bool:
+        """No caller waiting on ``key``, the builder included, still wants it."""
+        with self._lock:
+            waiting = list(self._wanted.get(key, ()))
+        return not any(w() for w in waiting)
 
     def __len__(self) -> int:
         return len(self._entries)

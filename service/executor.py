@@ -25,7 +25,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numba
 
-from core.errors import AdagridError
+from core.errors import AdagridError, Cancelled
 from service.cache import StructureCache
 from service.plan import RenderPlan, camera_from_dict
 from service.store import MemoryStore, assemble
@@ -105,6 +105,8 @@ class EmbeddedExecutor:
     def _run(self, rid: str, sid: str, plan: RenderPlan) -> None:
         try:
             self._render(rid, sid, plan)
+        except Cancelled:  # the structure's build stopped: this render (and any other waiting) was cancelled
+            pass
         except AdagridError as err:
             self._fail(rid, str(err))
         except Exception as err:  # an internal fault: log it, tell the client only its kind
@@ -124,13 +126,15 @@ class EmbeddedExecutor:
         store = self.store
         scene = self._scene(sid)
 
-        # Structure: from the cache, or built once for every waiting render.
+        # Structure: from the cache, or built once for every waiting render;
+        # the build stops once every render waiting for it is cancelled.
         hit = self.cache.get(plan.structure_key) is not None
         if not hit and not store.transition(rid, "building", ("queued",)):
             return  # cancelled while queued
         owner = store.render_state(None, rid)["owner"]
         structure, built, build_s = self.cache.get_or_build(
-            plan.structure_key, lambda: build_accel(scene, plan.kind, **plan.params), owner
+            plan.structure_key, lambda cancelled: build_accel(scene, plan.kind, cancelled=cancelled, **plan.params),
+            owner, wanted=lambda: rid not in self._cancelled and not self._closing.is_set(),
         )
         # The facts; service.store.render_public decides what the owner is told.
         owner_new, structure_build_s = self.cache.own(plan.structure_key, owner)

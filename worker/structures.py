@@ -7,7 +7,10 @@ dtype/shape table, checksum); a corrupt or foreign entry is dropped and
 rebuilt.  A missing structure is built by exactly one worker: the one that
 takes the build lock (a key with a TTL, renewed while it builds); the others
 poll until the bytes appear, or take the lock themselves if it expires
-because its holder died.
+because its holder died.  A build, or a wait for one, stops once its render is
+no longer live (``render_gone``: cancelled, failed or expired): nothing is
+stored, the lock is released, and a worker whose render still wants the
+structure takes the lock and builds it.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ return new
 """
 
 _POLL_S = 0.05  #: how often a waiting worker looks for the structure another builds
+WATCH_S = 0.2  #: a build reads its render's status at most this often (one HGET)
 
 
 class ByteLRU:
@@ -95,6 +99,24 @@ class ByteLRU:
         return len(self._entries)
 
 
+def render_gone(redis, state_key: str, live, every_s: float = WATCH_S):
+    """A ``cancelled`` callable for core's build_accel: true once the render's
+    status (field ``status`` of hash ``state_key``) is not one of ``live``
+    (cancelled, failed, or the hash gone).  Asked between build phases, it
+    reads Redis at most every ``every_s`` (else answers from its last read),
+    and stays true once true."""
+    last = {"at": -float("inf"), "gone": False}
+
+    def cancelled() -> bool:
+        now = time.monotonic()
+        if not last["gone"] and now - last["at"] >= every_s:
+            status = redis.hget(state_key, "status")
+            last["at"], last["gone"] = now, status is None or status.decode() not in live
+        return last["gone"]
+
+    return cancelled
+
+
 def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
     """Run OWNER_LUA for the render of ``spec``: ``build_s`` when it built the
     structure (on ``client``, the transaction storing it), else None."""
@@ -104,16 +126,22 @@ def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
                   args=["" if build_s is None else repr(float(build_s)), int(spec["structure_ttl_s"])], client=client)
 
 
-def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, on_store=None):
+def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, live=None, on_store=None):
     """The structure of ``spec`` -> ``(structure, built, build_s)``.
 
     ``on_build()`` is called by the one worker that builds, before it builds.
-    ``on_store(pipe, build_s)`` adds commands to the transaction that stores
-    a build (``record_owner``), so they land with the structure."""
+    ``live``: the render statuses that still want the structure; once the
+    render (``spec["keys"]["state"]``) has another, the build or the wait for
+    another worker's build stops with core.errors.Cancelled, storing nothing
+    (``render_gone``).  None: never stop.  ``on_store(pipe, build_s)`` adds
+    commands to the transaction that stores a build (``record_owner``), so
+    they land with the structure."""
     from core.accel.serialize import CorruptStructure, structure_from_bytes, structure_to_bytes
     from core.accel.structure import build_accel
+    from core.errors import stop_if
 
     keys = spec["keys"]
+    cancelled = None if live is None else render_gone(redis, keys["state"], live)
     key, lock = keys["structure"], keys["structure_lock"]
     s = cache.get(key)
     if s is not None:
@@ -144,7 +172,7 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
                     if on_build is not None:
                         on_build()
                     t0 = time.perf_counter()
-                    s = build_accel(scene, spec["kind"], **spec["params"])
+                    s = build_accel(scene, spec["kind"], cancelled=cancelled, **spec["params"])
                     build_s = time.perf_counter() - t0
                     pipe = redis.pipeline(transaction=True)
                     pipe.set(key, structure_to_bytes(s), ex=int(spec["structure_ttl_s"]))
@@ -155,4 +183,5 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
                 release(keys=[lock], args=[token])
             cache.put(key, s)
             return s, True, build_s
+        stop_if(cancelled, f"the wait for structure {key}, which another worker builds")
         time.sleep(_POLL_S)

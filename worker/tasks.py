@@ -30,7 +30,7 @@ import numpy as np
 from rq import Queue, Retry, get_current_job
 from rq.serializers import JSONSerializer
 
-from core.errors import AdagridError
+from core.errors import AdagridError, Cancelled
 from worker.lease import LeaseKeeper
 from worker.structures import ByteLRU, fetch_or_build, record_owner
 
@@ -359,6 +359,7 @@ def trace_tiles(spec_key: str) -> dict:
         structure, built, build_s = fetch_or_build(
             redis, spec, scene, STATE.structures, STATE.leases,
             on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
+            live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
             on_store=lambda pipe, seconds: record_owner(redis, spec, seconds, client=pipe),
         )
         if not built:  # a build recorded its render's cache facts as it stored the structure
@@ -400,6 +401,11 @@ def trace_tiles(spec_key: str) -> dict:
                 _abandon(redis, spec, nxt)
                 nxt = []
             current = nxt
+    except Cancelled as err:  # the render stopped wanting the structure: stop, not a failure
+        _settle(ahead)
+        _abandon(redis, spec, current)
+        log.info("render %s: %s", spec["render_id"], err)
+        return {"skipped": str(err)}
     except AdagridError as err:  # the user's input: retrying cannot help
         _settle(ahead)
         _abandon(redis, spec, current)
