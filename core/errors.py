@@ -34,6 +34,16 @@ class LimitError(AdagridError):
         super().__init__(message)
 
 
+class ParamError(AdagridError):
+    """A build parameter that is unknown, of the wrong type or out of range
+    (core.accel.params).  ``param`` names it; None when the accel kind itself
+    is unknown, so the service can name the field."""
+
+    def __init__(self, message: str, *, param: str | None):
+        self.param = param
+        super().__init__(message)
+
+
 class Cancelled(Exception):
     """Long work (a structure build) stopped because its caller said so.
 

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 from starlette.routing import compile_path
 
-from core.errors import AdagridError, LimitError, SceneError
+from core.errors import AdagridError, LimitError, ParamError, SceneError
 from service.api.routes import health, renders, scenes
 from service.settings import Settings, get_settings
 
@@ -57,6 +57,44 @@ def _allowed(app, path: str) -> list[str]:
     return sorted(methods)
 
 
+def _response(description: str) -> dict:
+    return {"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorPublic"}}}}
+
+
+def _publish_errors(schema: dict, settings: Settings) -> None:
+    """Make the OpenAPI document say what the handlers below send.  FastAPI
+    publishes its own HTTPValidationError for 422, which this service never
+    sends (``validation_error`` answers ErrorPublic); and the errors every
+    route of a sort can send are added here rather than on every decorator:
+    400 where there is a body to read; 401 (with ADAGRID_API_KEYS) and 503 (in
+    Redis mode) on the routes of a tenant, those taking the X-API-Key header
+    (service.api.deps.OwnerDep), which all read the store.  The key becomes a
+    security scheme: a credential, not a parameter, ignored without keys."""
+    for item in schema["paths"].values():
+        for op in item.values():
+            tenant = any(p["name"].lower() == "x-api-key" for p in op.get("parameters", []))
+            responses = op.setdefault("responses", {})
+            if "422" in responses:
+                responses["422"] = _response("the request breaks the schema or a build parameter's range "
+                                             "(detail: the fields), or names something core refuses")
+            if "requestBody" in op:
+                responses.setdefault("400", _response("the body cannot be read: not JSON, or a multipart "
+                                                      "body without a boundary or with garbage"))
+            op["parameters"] = [p for p in op.get("parameters", []) if p["name"].lower() != "x-api-key"]
+            if not op["parameters"]:
+                del op["parameters"]
+            if settings.api_keys and tenant:
+                op["security"] = [{"APIKey": []}]
+                responses.setdefault("401", _response("no X-API-Key, or not one of ADAGRID_API_KEYS"))
+            if settings.redis_url and tenant:
+                responses.setdefault("503", _response("the service's Redis does not answer: retry shortly"))
+    components = schema.setdefault("components", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.get("schemas", {}).pop(name, None)
+    if settings.api_keys:
+        components["securitySchemes"] = {"APIKey": {"type": "apiKey", "in": "header", "name": "X-API-Key"}}
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
 
@@ -83,6 +121,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (scenes, renders, health):
         app.include_router(module.router)
 
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            _publish_errors(FastAPI.openapi(app), settings)
+        return app.openapi_schema
+
+    app.openapi = openapi
+
     # Starlette's own exception, which FastAPI's subclasses: so the router's 404
     # and 405 and the multipart parser's 400 come out as JSON too.
     @app.exception_handler(HTTPException)
@@ -91,6 +136,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         detail = err.detail
         if err.status_code == 404 and detail == "Not Found":
             detail = f"no route {request.url.path}: the API is under /v1 (see /docs)"
+        if err.status_code == 400 and detail == "There was an error parsing the body":  # FastAPI's
+            detail = "the body cannot be read: send a JSON object as UTF-8 (Content-Type: application/json)"
         if err.status_code == 405:
             allowed = _allowed(app, request.url.path)
             headers["Allow"] = ", ".join(allowed)
@@ -111,6 +158,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def limit_error(request: Request, err: LimitError):
         setting = f"ADAGRID_{err.limit.upper()}" if err.limit in Settings.model_fields else None
         return _error(422, "limit_exceeded", {"message": str(err), "limit": err.limit, "setting": setting})
+
+    @app.exception_handler(ParamError)
+    async def param_error(request: Request, err: ParamError):
+        # Shaped like validation_error's: the bounds are in the schema, core checks them.
+        field = "body.accel.kind" if err.param is None else f"body.accel.params.{err.param}"
+        return _error(422, "invalid_request", [{"field": field, "problem": str(err)}])
 
     @app.exception_handler(AdagridError)
     async def adagrid_error(request: Request, err: AdagridError):

@@ -61,7 +61,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
             limit="max_pixels",
         )
 
-    raw = dict(body.options)
+    raw = body.options.model_dump(exclude_none=True)
     for name in SAMPLING_FIELDS:
         value = getattr(body, name)
         if value is None:

@@ -3,21 +3,37 @@ in, ``...Public`` goes out), as in full-stack-fastapi-template."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from core.accel.structure import BUILDERS, DEFAULT_KIND, params_schema
+from core.render.options import MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING
+from core.scene.model import MAX_COORD
+
 Vec3 = tuple[float, float, float]
+#: a point or direction a request may give: finite, within the scenes' bound (core.scene.model.MAX_COORD)
+Coord = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
 
 RenderStatus = Literal["queued", "building", "tracing", "stitching", "done", "failed", "cancelled"]
 TERMINAL = ("done", "failed", "cancelled")
+
+
+class FieldProblem(BaseModel):
+    """One request field that was refused."""
+
+    field: str = Field(description="where, dotted from the request part: 'body.accel.params.bins', 'query.partial'")
+    problem: str = Field(description="what is wrong and what to give instead")
 
 
 class ErrorPublic(BaseModel):
     """Every error the service returns: what went wrong and how to fix it."""
 
     error: str = Field(description="short machine-readable kind, e.g. 'scene_error', 'limit_exceeded', 'not_found'")
-    detail: str | dict | list = Field(description="what a person can act on: the line of a scene file, the limit to raise")
+    detail: str | list[FieldProblem] | dict = Field(description=(
+        "what a person can act on: the fields refused ('invalid_request' from the schema or a build "
+        "parameter's range), the line of a scene file ('scene_error'), the limit to raise ('limit_exceeded'), "
+        "else a sentence"))
 
 
 # -- scenes ------------------------------------------------------------------
@@ -56,17 +72,35 @@ class CameraCreate(BaseModel):
 
     model_config = ConfigDict(populate_by_name=True, extra="forbid")
 
-    eye: Vec3 | None = Field(None, alias="from")
-    at: Vec3 | None = None
-    up: Vec3 | None = None
-    angle: float | None = Field(None, gt=0, lt=180)
-    hither: float | None = Field(None, ge=0)
-    width: int | None = Field(None, ge=1)
-    height: int | None = Field(None, ge=1)
+    eye: tuple[Coord, Coord, Coord] | None = Field(None, alias="from")
+    at: tuple[Coord, Coord, Coord] | None = None
+    up: tuple[Coord, Coord, Coord] | None = None
+    angle: float | None = Field(None, gt=0, lt=180, description="full field of view in degrees")
+    hither: float | None = Field(None, ge=0, le=MAX_COORD, description="near clipping distance")
+    width: int | None = Field(None, ge=1, description="pixels; width x height at most the service's max_pixels "
+                                                       "(ADAGRID_MAX_PIXELS, else a 422 limit_exceeded)")
+    height: int | None = Field(None, ge=1, description="pixels (see width)")
+
+
+def _accel_schema(schema: dict) -> None:
+    """AccelCreate as published: one variant per kind, each with its build
+    parameters' ranges and defaults from core (core.accel.structure
+    .params_schema), which checks the same specs when a render is asked for."""
+    variants = [{"title": kind, "type": "object", "required": ["kind"], "additionalProperties": False,
+                 "properties": {"kind": {"const": kind}, "params": params_schema(kind)}} for kind in sorted(BUILDERS)]
+    variants.append({"title": f"the default kind ({DEFAULT_KIND})", "type": "object", "additionalProperties": False,
+                     "properties": {"kind": {"type": "null"}, "params": params_schema(DEFAULT_KIND)}})
+    description = schema.get("description")
+    schema.clear()
+    schema.update(title="AccelCreate", anyOf=variants, description=description)
 
 
 class AccelCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """The acceleration structure and its build parameters; a parameter left
+    out takes its default, one out of range is a 422 naming
+    ``body.accel.params.NAME``."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra=lambda schema, cls: _accel_schema(schema))
 
     kind: str | None = Field(None, description="acceleration structure; default: the library's default kind")
     params: dict[str, bool | int | float | str] = Field(default_factory=dict, description="build parameters of that kind, e.g. f, m, max_objects")
@@ -74,6 +108,41 @@ class AccelCreate(BaseModel):
 
 #: every sampling mode of core.render.options.RenderOptions (SAMPLING_MODES; a test keeps them equal)
 SamplingMode = Literal["center", "corners", "adaptive"]
+
+# The render options a request may give, at the top level or in ``options``:
+# core RenderOptions fields with its bounds (core.render.options), checked
+# again there.
+Sampling = Annotated[SamplingMode | None, Field(description=(
+    "'center' (default): one eye ray through each pixel centre; 'corners': the SPD procedure, rays "
+    "through the (W+1) x (H+1) pixel corners, each pixel the mean of its four; 'adaptive': adaptive "
+    "area sampling on the corners lattice (see threshold and spacing)"))]
+Samples = Annotated[int | None, Field(ge=1, le=MAX_SAMPLES, description=(
+    "rays per pixel with 'center' or 'corners' (default 1; at most the service's max_samples, "
+    "ADAGRID_MAX_SAMPLES, too): each pixel the mean of that many stratified points inside it; "
+    "'adaptive' takes 1 only"))]
+Threshold = Annotated[float | None, Field(ge=0, allow_inf_nan=False, description=(
+    "'adaptive' only (default 0.02): a square of the coarse lattice is subdivided where its corner "
+    "colours differ by this much or more (max abs per channel, linear RGB) or hit different primitives; "
+    "0 traces every corner, i.e. the 'corners' image exactly"))]
+Spacing = Annotated[int | None, Field(ge=1, le=MAX_SPACING, description=(
+    "'adaptive' only (default 8): spacing in pixels of the coarse lattice traced first (powers of 2 "
+    "subdivide evenly)"))]
+
+
+class OptionsCreate(BaseModel):
+    """Further render options, core RenderOptions fields; the sampling fields
+    may be given here instead of at the top level (not both)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_depth: int | None = Field(None, ge=1, le=MAX_DEPTH_LIMIT, description=(
+        "deepest level of the ray tree, the eye ray being 1 (default 5, the SPD's)"))
+    ambient: float | None = Field(None, ge=0, allow_inf_nan=False, description=(
+        "ambient light, added as ambient * Kd * colour at every hit (default 0.1)"))
+    sampling: Sampling = None
+    samples: Samples = None
+    threshold: Threshold = None
+    spacing: Spacing = None
 
 
 class RenderCreate(BaseModel):
@@ -88,23 +157,11 @@ class RenderCreate(BaseModel):
     ]})
 
     camera: CameraCreate = Field(default_factory=CameraCreate)
-    sampling: SamplingMode | None = Field(None, description=(
-        "'center' (default): one eye ray through each pixel centre; 'corners': the SPD procedure, rays "
-        "through the (W+1) x (H+1) pixel corners, each pixel the mean of its four; 'adaptive': adaptive "
-        "area sampling on the corners lattice (see threshold and spacing)"))
-    samples: int | None = Field(None, ge=1, description=(
-        "rays per pixel with 'center' or 'corners' (default 1; at most 1024 and the service's "
-        "max_samples): each pixel the mean of that many stratified points inside it; 'adaptive' takes 1 only"))
-    threshold: float | None = Field(None, ge=0, allow_inf_nan=False, description=(
-        "'adaptive' only (default 0.02): a square of the coarse lattice is subdivided where its corner "
-        "colours differ by this much or more (max abs per channel, linear RGB) or hit different primitives; "
-        "0 traces every corner, i.e. the 'corners' image exactly"))
-    spacing: int | None = Field(None, ge=1, le=256, description=(
-        "'adaptive' only (default 8): spacing in pixels of the coarse lattice traced first (powers of 2 "
-        "subdivide evenly)"))
-    options: dict = Field(default_factory=dict, description=(
-        "further render options, core RenderOptions fields: max_depth (1 to 32, default 5), ambient "
-        "(>= 0, default 0.1); the sampling fields above may be given here instead"))
+    sampling: Sampling = None
+    samples: Samples = None
+    threshold: Threshold = None
+    spacing: Spacing = None
+    options: OptionsCreate = Field(default_factory=OptionsCreate)
     accel: AccelCreate = Field(default_factory=AccelCreate)
     tile_size: int = Field(64, ge=8, le=1024, description="tile edge in pixels; one tile is one unit of work")
 

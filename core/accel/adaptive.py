@@ -38,7 +38,7 @@ from core.accel._grid_build import (
     EPS_COORD, MAX_CELLS, MAX_REFS_PER_ITEM, fit_refs, grid_resolution, pad_box, pad_epsilon, scene_shapes,
 )
 from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
-from core.accel.params import flag, number, whole
+from core.accel.params import Flag, Number, Whole, checked
 from core.errors import stop_if
 
 #: Default cap on the voxels of all grids together (the regular grid's cap on its one grid).
@@ -212,24 +212,23 @@ def build(
 
 # -- parameters -----------------------------------------------------------------
 
-def check_params(*, f=2.0, m=0.1, max_objects=12, max_levels=1, orphans=True, density=1.0,
-                 max_cells=DEFAULT_MAX_CELLS, merge_by_density=True, big_item=0.25) -> dict:
-    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
-    k = "adaptive grids"
-    return {
-        "f": number(k, "f", f, lambda v: v > 0, "a merge factor f > 0 (Eq. 1; the paper uses 2)"),
-        "m": number(k, "m", m, lambda v: 0 < v <= 1, "a size bound 0 < m <= 1 (Eq. 2, 3; the paper uses 0.1)"),
-        "max_objects": whole(k, "max_objects", max_objects, 0, 1 << 20,
-                             "a whole number of primitives (the paper uses 12)"),
-        "max_levels": whole(k, "max_levels", max_levels, 0, STACK // 4,
-                            "a whole number of subvoxel levels (the paper uses 1)"),
-        "orphans": flag(k, "orphans", orphans),
-        "density": number(k, "density", density, lambda v: 0 < v <= 1000, "a voxel density 0 < lambda <= 1000 (Eq. 5)"),
-        "max_cells": whole(k, "max_cells", max_cells, 1, 1 << 31, "a whole number of voxels"),
-        "merge_by_density": flag(k, "merge_by_density", merge_by_density),
-        "big_item": number(k, "big_item", big_item, lambda v: 0 <= v <= 1,
-                           "a fraction 0 <= big_item <= 1 of a voxel's half area (0: the paper's rule)"),
-    }
+#: What each parameter of ``build`` accepts (core.accel.params); its defaults are build's.
+PARAMS = {
+    "f": Number("a merge factor", gt=0, note="Eq. 1; the paper uses 2"),
+    "m": Number("a size bound", gt=0, le=1, note="Eq. 2, 3; the paper uses 0.1"),
+    "max_objects": Whole("a whole number of primitives (the paper uses 12)", 0, 1 << 20),
+    "max_levels": Whole("a whole number of subvoxel levels (the paper uses 1)", 0, STACK // 4),
+    "orphans": Flag("gather one-primitive boxes into an orphanage box (the paper's method; false: list them in the root grid)"),
+    "density": Number("a voxel density", gt=0, le=1000, note="lambda of Eq. 5"),
+    "max_cells": Whole("a whole number of voxels", 1, 1 << 31),
+    "merge_by_density": Flag("merge by primitive density too (Eq. 1 with f^2; false: the paper's rule)"),
+    "big_item": Number("a fraction of a voxel's half area", ge=0, le=1, note="0: the paper's rule"),
+}
+
+
+def check_params(**params) -> dict:
+    """Every parameter of ``build``, checked and normalised by PARAMS."""
+    return checked("adaptive grids", PARAMS, params)
 
 
 class _Clock:

@@ -19,7 +19,7 @@ import numpy as np
 
 from core.accel._bvh_kernels import MAX_LEAF, build_kernel
 from core.accel.layout import KIND_BVH, STACK, Accel, make_accel
-from core.accel.params import number, whole
+from core.accel.params import Number, Whole, checked
 
 #: Box padding, relative to the scene's largest coordinate.  Primitive boxes
 #: are rounded (a sphere's centre - radius may land an ulp inside the surface);
@@ -135,11 +135,14 @@ def check_bvh(accel: Accel, prim_bounds: np.ndarray) -> None:
 MAX_BINS = 1024
 
 
-def check_params(*, leaf_size=4, bins=16, traversal_cost=0.5) -> dict:
-    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
-    return {
-        "leaf_size": whole("bvh", "leaf_size", leaf_size, 1, MAX_LEAF, "primitives per leaf"),
-        "bins": whole("bvh", "bins", bins, 2, MAX_BINS, "SAH buckets"),
-        "traversal_cost": number("bvh", "traversal_cost", traversal_cost, lambda v: 0 <= v <= 1e6,
-                                 "a node visit's cost 0 <= traversal_cost <= 1e6, in primitive tests"),
-    }
+#: What each parameter of ``build`` accepts (core.accel.params); its defaults are build's.
+PARAMS = {
+    "leaf_size": Whole("primitives per leaf", 1, MAX_LEAF),
+    "bins": Whole("SAH buckets", 2, MAX_BINS),
+    "traversal_cost": Number("a node visit's cost", ge=0, le=1e6, note="in primitive tests"),
+}
+
+
+def check_params(**params) -> dict:
+    """Every parameter of ``build``, checked and normalised by PARAMS."""
+    return checked("bvh", PARAMS, params)

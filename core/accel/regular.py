@@ -27,23 +27,23 @@ from core.accel._grid_build import (
     scene_shapes,
 )
 from core.accel.layout import KIND_GRID, make_accel
-from core.accel.params import number, whole
+from core.accel.params import Choice, Number, Whole, checked
 from core.errors import AdagridError, stop_if
 
 RESOLUTIONS = ("cubic", "axis")
 
 
-def check_params(*, resolution="cubic", density=1.0, max_cells=MAX_CELLS) -> dict:
-    """Every parameter of ``build``, checked and normalised (core.accel.params)."""
-    k = "regular grid"
-    if resolution not in RESOLUTIONS:
-        raise AdagridError(f"{k}: resolution={resolution!r} is not one of {', '.join(RESOLUTIONS)}")
-    return {
-        "resolution": resolution,
-        "density": number(k, "density", density, lambda v: 0 < v <= 1000,
-                          "a voxel density 0 < density <= 1000 (voxels per primitive, Eq. 5)"),
-        "max_cells": whole(k, "max_cells", max_cells, 1, 1 << 31, "a whole number of voxels"),
-    }
+#: What each parameter of ``build`` accepts (core.accel.params); its defaults are build's.
+PARAMS = {
+    "resolution": Choice("voxel counts: N per axis ('cubic') or per-axis by Eq. 5 ('axis')", RESOLUTIONS),
+    "density": Number("a voxel density", gt=0, le=1000, note="voxels per primitive, Eq. 5"),
+    "max_cells": Whole("a whole number of voxels", 1, 1 << 31),
+}
+
+
+def check_params(**params) -> dict:
+    """Every parameter of ``build``, checked and normalised by PARAMS."""
+    return checked("regular grid", PARAMS, params)
 
 
 def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS,

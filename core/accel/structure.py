@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass, field
 
 from core.accel.layout import Accel
-from core.errors import AdagridError, stop_if
+from core.errors import ParamError, stop_if
 
 #: name -> "module:function".  A builder takes (scene, *, params...) with the
 #: paper's defaults as keyword defaults, and the hooks below, and returns
@@ -49,15 +49,15 @@ def _module(kind: str):
     try:
         target = BUILDERS[kind]
     except (KeyError, TypeError):
-        raise AdagridError(
-            f"unknown accel kind {kind!r}: choose one of {', '.join(sorted(BUILDERS))}"
+        raise ParamError(
+            f"unknown accel kind {kind!r}: choose one of {', '.join(sorted(BUILDERS))}", param=None
         ) from None
     module, func = target.split(":")
     return importlib.import_module(module), func
 
 
 def builder(kind: str):
-    """The build function registered for ``kind``; AdagridError naming the choices."""
+    """The build function registered for ``kind``; ParamError naming the choices."""
     module, func = _module(kind)
     return getattr(module, func)
 
@@ -72,19 +72,36 @@ def accel_params(kind: str) -> dict:
     }
 
 
+def param_specs(kind: str) -> dict:
+    """What each build parameter of ``kind`` accepts: its builder module's
+    ``PARAMS`` (core.accel.params specs), in accel_params' order."""
+    specs = getattr(_module(kind)[0], "PARAMS", {})
+    return {name: specs[name] for name in accel_params(kind)}
+
+
+def params_schema(kind: str) -> dict:
+    """JSON Schema of the build parameters of ``kind``: each one's accepted
+    values (param_specs) and default (accel_params), and no others.  What the
+    service publishes, so the documented ranges are the checked ones."""
+    defaults = accel_params(kind)
+    return {"type": "object", "additionalProperties": False, "properties": {
+        name: {**spec.json_schema(name), "default": defaults[name]} for name, spec in param_specs(kind).items()}}
+
+
 def resolve_params(kind: str, params: dict | None = None) -> dict:
     """Every build parameter of ``kind``: ``params`` checked and normalised,
     defaults filled in.  The one place build parameters are validated: an
     unknown kind, a parameter the kind does not take, or a value out of range
-    raises AdagridError naming it and what is accepted (each builder module's
-    ``check_params``, core.accel.params).  ``build_accel`` runs it, and so
-    does the service when a render is requested."""
+    raises ParamError naming it and what is accepted (each builder module's
+    ``check_params`` over its PARAMS, core.accel.params).  ``build_accel``
+    runs it, and so does the service when a render is requested."""
     allowed = accel_params(kind)
     params = dict(params or {})
-    unknown = sorted(set(params) - set(allowed))
+    unknown = sorted(set(params) - set(allowed), key=str)
     if unknown:
         accepted = ", ".join(f"{k}={v!r}" for k, v in allowed.items()) or "none"
-        raise AdagridError(f"accel {kind!r} takes no parameter {', '.join(unknown)}; it accepts: {accepted}")
+        raise ParamError(f"accel {kind!r} takes no parameter {', '.join(map(str, unknown))}; it accepts: {accepted}",
+                         param=str(unknown[0]))
     full = {**allowed, **params}
     check = getattr(_module(kind)[0], "check_params", None)
     return check(**full) if check is not None else full

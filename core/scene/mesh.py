@@ -142,6 +142,14 @@ def _read_trimesh(source, fmt: str, label: str, limits: ReadLimits):
     try:
         file_obj = io.BytesIO(source) if isinstance(source, bytes) else source
         loaded = trimesh.load(file_obj, file_type=fmt, process=False)
+    except UnicodeDecodeError as err:
+        raise SceneError(f"cannot read it as {fmt.upper()}: its text is not UTF-8 (byte {err.object[err.start]:#04x} "
+                         f"at offset {err.start}); save it as UTF-8 or ASCII",
+                         path=label) from None
+    except ImportError as err:  # trimesh imports some readers' helpers lazily (charset_normalizer, for non-UTF-8 text)
+        raise SceneError(f"cannot read it as {fmt.upper()}: this installation lacks the module {err.name!r} that "
+                         "trimesh needs for it; install adagrid with its dependencies (pip install adagrid), "
+                         "or save the file as UTF-8 or ASCII", path=label) from None
     except Exception as err:  # trimesh raises many kinds on corrupt input
         raise SceneError(f"cannot read it as {fmt.upper()}: {type(err).__name__}: {err}".replace("\n", " "),
                          path=label) from None

@@ -10,9 +10,12 @@ router = APIRouter(prefix="/v1/scenes", tags=["scenes"])
 
 _UPLOAD_DOC = {
     "requestBody": {
+        "required": True,
         "content": {
-            "multipart/form-data": {"schema": {"type": "object", "properties": {"file": {"type": "string", "format": "binary"}}}},
-            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+            "multipart/form-data": {"schema": {"type": "object", "required": ["file"],
+                                               "properties": {"file": {"type": "string", "format": "binary",
+                                                                       "minLength": 1}}}},
+            "application/octet-stream": {"schema": {"type": "string", "format": "binary", "minLength": 1}},
         },
         "description": "an NFF or OBJ file (or any mesh trimesh reads), as form field 'file' or as the raw body "
         "with ?filename=NAME.EXT telling the format",
