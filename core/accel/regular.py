@@ -28,7 +28,7 @@ from core.accel._grid_build import (
 )
 from core.accel.layout import KIND_GRID, make_accel
 from core.accel.params import Choice, Number, Whole, checked
-from core.errors import AdagridError, stop_if
+from core.errors import stop_if
 
 RESOLUTIONS = ("cubic", "axis")
 
