@@ -28,7 +28,7 @@ import numpy as np
 
 from core.errors import LimitError, SceneError
 from core.scene.model import SOURCE_PATCH, SOURCE_POLYGON, SOURCE_TRIANGLE, Camera, Scene
-from core.scene.nff import ReadLimits, _check_size
+from core.scene.nff import ReadLimits, _byte_lines, _check_size
 from core.scene.triangulate import triangle_is_degenerate, triangulate_many
 
 #: Formats read through trimesh (file_type names trimesh understands).
@@ -224,7 +224,7 @@ def _read_obj(data: bytes, label: str, limits: ReadLimits):
     def err(line, message, entity="f (face)"):
         return SceneError(message, path=label, line=line, entity=entity)
 
-    for lineno, raw in enumerate(data.splitlines(), 1):
+    for lineno, raw in enumerate(_byte_lines(data), 1):
         if b"#" in raw:
             raw = raw[: raw.index(b"#")]
         toks = raw.split()

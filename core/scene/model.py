@@ -61,6 +61,10 @@ class Camera:
         return replace(self, width=int(width), height=int(height))
 
 
+#: Array elements hashed at once by Scene.content_hash (1 MiB of float64).
+_HASH_BLOCK = 1 << 17
+
+
 def _f64(a, shape_tail: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape((-1,) + shape_tail))
 
@@ -204,7 +208,7 @@ class Scene:
                 raise ValueError(f"invalid scene: {name} holds NaN or Inf")
         for name in ("tri_vertices", "spheres", "cones", "lights"):
             a = getattr(self, name)
-            if a.size and float(np.abs(a).max()) > MAX_COORD:
+            if a.size and max(float(a.max()), -float(a.min())) > MAX_COORD:  # np.abs(a) was a copy
                 raise AdagridError(f"invalid scene: {name} holds a number beyond +-{MAX_COORD:g}, where the "
                                    "tracer's products of coordinates overflow; scale the scene down")
 
@@ -245,19 +249,32 @@ class Scene:
             if self.n_triangles:
                 v = self.tri_vertices
                 parts.append(np.concatenate([v.min(axis=1), v.max(axis=1)], axis=1))
-            if self.n_spheres:
-                c, r = self.spheres[:, :3], np.abs(self.spheres[:, 3:4])
-                parts.append(np.concatenate([c - r, c + r], axis=1))
-            if self.n_cones:
-                parts.append(_cone_bounds(self.cones))
-            b = np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros((0, 6)))
+            parts.append(self._curved_bounds())
+            b = np.ascontiguousarray(np.concatenate(parts))
             b.setflags(write=False)
             self._cache["prim_bounds"] = b
         return b
 
+    def _curved_bounds(self) -> np.ndarray:
+        """float64 (ns + nc, 6): the spheres' and cones' rows of prim_bounds."""
+        parts = [np.zeros((0, 6))]
+        if self.n_spheres:
+            c, r = self.spheres[:, :3], np.abs(self.spheres[:, 3:4])
+            parts.append(np.concatenate([c - r, c + r], axis=1))
+        if self.n_cones:
+            parts.append(_cone_bounds(self.cones))
+        return np.concatenate(parts)
+
     def bounds(self) -> np.ndarray:
         """float64 (6,): the scene's bounding box (zeros for an empty scene)."""
-        b = self.prim_bounds()
+        b = self._cache.get("prim_bounds")
+        if b is None:
+            # The triangles' box from their vertices, without prim_bounds' (n, 6)
+            # array, 2/3 the size of tri_vertices: an upload's summary needs only the box.
+            b = self._curved_bounds()
+            if self.n_triangles:
+                v = self.tri_vertices.reshape(-1, 3)
+                b = np.concatenate([b, np.concatenate([v.min(axis=0), v.max(axis=0)])[None]])
         if len(b) == 0:
             return np.zeros(6)
         return np.concatenate([b[:, :3].min(axis=0), b[:, 3:].max(axis=0)])
@@ -288,10 +305,13 @@ class Scene:
             for name, a in fields:
                 a = np.ascontiguousarray(a)
                 a = a.astype(a.dtype.newbyteorder("<"), copy=False)
-                if a.dtype.kind == "f":
-                    a = a + 0.0  # -0.0 and 0.0 are the same scene
                 sha.update(name.encode() + str(a.shape).encode() + a.dtype.str.encode())
-                sha.update(a.tobytes())
+                flat = a.reshape(-1)
+                for start in range(0, len(flat), _HASH_BLOCK):  # blocks: a whole copy of a large array was 2x it
+                    block = flat[start:start + _HASH_BLOCK]
+                    if a.dtype.kind == "f":
+                        block = block + 0.0  # -0.0 and 0.0 are the same scene
+                    sha.update(block.tobytes())
             h = sha.hexdigest()
             self._cache["hash"] = h
         return h

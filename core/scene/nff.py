@@ -102,6 +102,8 @@ class _Reader:
         self.n_prims = 0
         # polygons and patches, all k: vertices back to back, split by offsets
         self.pv = array("d")
+        # patch normals, row-aligned with pv from the first patch on (empty until
+        # then: flat polygons need none, and zeros for them cost as much as pv)
         self.pn = array("d")
         self.poff = array("q", [0])
         self.p_smooth = array("b")
@@ -322,6 +324,8 @@ class _Reader:
         per = 6 if patch else 3
         layout = " 'x y z nx ny nz'" if patch else " 'x y z'"
         pv, pn = self.pv, self.pn
+        if patch and len(pn) < len(pv):
+            pn.frombytes(bytes(8 * (len(pv) - len(pn))))  # the first patch: zeros for the polygons before it
         for j in range(k):
             nxt = next(it, None)
             if nxt is None:
@@ -347,18 +351,22 @@ class _Reader:
             self.source_kind.append(SOURCE_PATCH)
         else:
             self.source_kind.append(SOURCE_TRIANGLE if k == 3 else SOURCE_POLYGON)
-        if not patch:
+        if not patch and len(pn):
             pn.frombytes(bytes(24 * k))  # zero normals keep pn row-aligned with pv
 
     # -- assembly -----------------------------------------------------------------
     def scene(self, name: str) -> Scene:
+        """The scene read; the reader's vertex buffers go with it."""
         verts = np.frombuffer(self.pv, dtype=np.float64).reshape(-1, 3)
-        norms = np.frombuffer(self.pn, dtype=np.float64).reshape(-1, 3)
         off = np.frombuffer(self.poff, dtype=np.int64)
         idx = triangulate_many(verts, off)
         per_poly = np.diff(off) - 2
         tri = verts[idx]
-        tri_n = norms[idx]
+        tri_n = np.frombuffer(self.pn, dtype=np.float64).reshape(-1, 3)[idx] if len(self.pn) else None  # None: no patch
+        # The buffers are a second copy of every vertex: freed before the
+        # degenerate check's temporaries, the peak of a large scene's read.
+        del verts, idx
+        self.pv = self.pn = None
         smooth = np.repeat(np.frombuffer(self.p_smooth, dtype=np.int8).astype(bool), per_poly)
         tri_src = np.repeat(np.frombuffer(self.p_src, dtype=np.int64), per_poly)
         tri_mat = np.repeat(np.frombuffer(self.p_mat, dtype=np.int32), per_poly)
@@ -367,7 +375,8 @@ class _Reader:
         dropped = int(bad.sum())
         if dropped:
             keep = ~bad
-            tri, tri_n, smooth, tri_src, tri_mat = tri[keep], tri_n[keep], smooth[keep], tri_src[keep], tri_mat[keep]
+            tri, smooth, tri_src, tri_mat = tri[keep], smooth[keep], tri_src[keep], tri_mat[keep]
+            tri_n = None if tri_n is None else tri_n[keep]
             warnings.warn(f"{self.path}: dropped {dropped} degenerate (zero-area) triangle(s)", stacklevel=3)
 
         sph_src = np.frombuffer(self.sph_src, dtype=np.int64)
@@ -396,7 +405,8 @@ class _Reader:
                 prim_material = remap[prim_material]
                 materials = [materials[i] for i in order]
         return Scene.from_arrays(
-            tri_vertices=tri, tri_normals=np.where(smooth[:, None, None], tri_n, 0.0), tri_smooth=smooth,
+            tri_vertices=tri, tri_smooth=smooth,
+            tri_normals=np.zeros(tri.shape) if tri_n is None else np.where(smooth[:, None, None], tri_n, 0.0),
             spheres=np.frombuffer(self.sph, dtype=np.float64).reshape(-1, 4),
             sphere_inside=np.frombuffer(self.sph_in, dtype=np.int8).astype(bool),
             cones=np.frombuffer(self.cone, dtype=np.float64).reshape(-1, 8),
@@ -407,13 +417,32 @@ class _Reader:
         )
 
 
-def _chunked_lines(f, hint: int = 1 << 24):
-    """Lines of a binary file, read ~16 MiB at a time (bounded memory)."""
+#: Bytes of a file split into lines at once: a list of lines costs ~2.4x the
+#: text (a 33-byte object header and a pointer each), so a whole file's list
+#: was the largest copy of an upload.
+_LINE_CHUNK = 1 << 20
+
+
+def _chunked_lines(f, hint: int = _LINE_CHUNK):
+    """Lines of a binary file, read ~1 MiB at a time (bounded memory)."""
     while True:
         block = f.readlines(hint)
         if not block:
             return
         yield from block
+
+
+def _byte_lines(data: bytes, chunk: int = _LINE_CHUNK):
+    """``data.splitlines()``, one ~1 MiB piece at a time (bounded memory).
+
+    Pieces end just after an LF, which ends a line whether it stands alone or
+    closes a CR LF, so the lines are exactly ``data.splitlines()``'s (a file
+    with no LF after ``chunk`` bytes is one piece)."""
+    start, n = 0, len(data)
+    while start < n:
+        end = data.find(b"\n", start + chunk) + 1 or n
+        yield from data[start:end].splitlines()
+        start = end
 
 
 def read_nff(path_or_text, *, name: str | None = None, limits: ReadLimits = ReadLimits(),
@@ -434,7 +463,7 @@ def read_nff(path_or_text, *, name: str | None = None, limits: ReadLimits = Read
         label = source or name or "<text>"
         _check_size(len(data), label, limits)
         reader = _Reader(label, limits)
-        reader.run(data.splitlines())
+        reader.run(_byte_lines(data))
         return reader.scene(name or "")
     path = Path(os.fspath(path_or_text))
     if not path.is_file():

@@ -64,13 +64,22 @@ def triangulate_many(vertices, offsets) -> np.ndarray:
     return out
 
 
+#: Triangles checked at once by triangle_is_degenerate: its temporaries are
+#: ~7 (n, 3) float64 arrays, 1.2x the triangles themselves when taken whole.
+_DEGENERATE_BLOCK = 1 << 16
+
+
 def triangle_is_degenerate(tri) -> np.ndarray:
     """bool (n,): which of the triangles float (n, 3, 3) have zero area (see DEGENERATE_EPS)."""
     t = np.asarray(tri, dtype=np.float64).reshape(-1, 3, 3)
-    e0, e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]
-    area2 = np.linalg.norm(np.cross(e0, -e2), axis=1)
-    longest2 = np.maximum(np.maximum((e0 * e0).sum(1), (e1 * e1).sum(1)), (e2 * e2).sum(1))
-    return ~(area2 > DEGENERATE_EPS * longest2)
+    out = np.empty(len(t), dtype=bool)
+    for start in range(0, len(t), _DEGENERATE_BLOCK):
+        b = t[start:start + _DEGENERATE_BLOCK]
+        e0, e1, e2 = b[:, 1] - b[:, 0], b[:, 2] - b[:, 1], b[:, 0] - b[:, 2]
+        area2 = np.linalg.norm(np.cross(e0, -e2), axis=1)
+        longest2 = np.maximum(np.maximum((e0 * e0).sum(1), (e1 * e1).sum(1)), (e2 * e2).sum(1))
+        out[start:start + len(b)] = ~(area2 > DEGENERATE_EPS * longest2)
+    return out
 
 
 # --------------------------------------------------------------------------- kernels
