@@ -6,8 +6,10 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import PurePath
+from tempfile import SpooledTemporaryFile
 
 from fastapi import HTTPException, Request
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from core.errors import LimitError
@@ -50,43 +52,76 @@ class UploadGate:
         self.pool.shutdown(wait=False, cancel_futures=True)
 
 
+#: Bytes a multipart body may carry beyond ``max_upload_bytes``: its boundaries and part headers.
+_FRAMING = 64 * 1024
+#: A raw body past this many bytes spools to disk while it arrives (Starlette
+#: spools multipart file parts likewise, past 1 MiB).
+_SPOOL_BYTES = 1 << 20
+
+
 async def read_upload(request: Request, max_bytes: int, filename: str | None) -> tuple[bytes, str]:
     """The uploaded file's bytes and name, from a multipart field ``file`` or the
-    raw body.  413 past ``max_bytes``, before more than that is read."""
+    raw body.  413 past ``max_bytes``, before more than that is read.
+
+    The body is read once, as it arrives: a multipart body straight through
+    Starlette's parser, whose file parts spool to temporary files, a raw body
+    into one of ours; the file's bytes are then read back as the one bytes
+    object that is parsed and stored (the whole body in memory, then the file
+    again, cost ~4x the file per upload)."""
     too_big = HTTPException(413, f"the upload is over the limit max_upload_bytes = {max_bytes}: "
                                  "send a smaller scene or raise ADAGRID_MAX_UPLOAD_BYTES")
+    multipart = request.headers.get("content-type", "").startswith("multipart/form-data")
+    cap = max_bytes + (_FRAMING if multipart else 0)
     length = request.headers.get("content-length")
-    if length and length.isdigit() and int(length) > max_bytes + 64 * 1024:  # multipart framing slack
+    if length and length.isdigit() and int(length) > cap:
         raise too_big
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > max_bytes + 64 * 1024:
-            raise too_big
-        chunks.append(chunk)
-    body = b"".join(chunks)
+    body = _capped(request, cap, too_big)
 
-    if request.headers.get("content-type", "").startswith("multipart/form-data"):
-        async def replay():
-            return {"type": "http.request", "body": body, "more_body": False}
-
+    if multipart:
         try:
-            form = await Request(request.scope, replay).form(max_part_size=max_bytes + 1)
+            form = await body.form(max_part_size=max_bytes + 1)
         except StarletteHTTPException as err:  # starlette's parser: a missing boundary, garbage
+            if err is too_big:
+                raise
             raise HTTPException(400, f"the multipart body cannot be read ({err.detail}): send the scene as "
                                      "form field 'file', or as the raw body with ?filename=NAME.EXT") from None
-        upload = form.get("file")
-        if upload is None or isinstance(upload, str):
-            raise HTTPException(422, "multipart upload without a file: send the scene as form field 'file'")
-        data = await upload.read()
+        try:
+            upload = form.get("file")
+            if upload is None or isinstance(upload, str):
+                raise HTTPException(422, "multipart upload without a file: send the scene as form field 'file'")
+            if upload.size is not None and upload.size > max_bytes:
+                raise too_big
+            data = await upload.read()
+        finally:
+            await form.close()
         name = filename or upload.filename or DEFAULT_FILENAME
     else:
-        data, name = body, filename or DEFAULT_FILENAME
-    if len(data) > max_bytes:
-        raise too_big
+        with SpooledTemporaryFile(max_size=_SPOOL_BYTES) as spool:
+            async for chunk in body.stream():
+                spool.write(chunk)
+            spool.seek(0)
+            data = await run_in_threadpool(spool.read)
+        name = filename or DEFAULT_FILENAME
     if not data:
         raise HTTPException(422, "the upload is empty: send an NFF or OBJ file")
     return data, PurePath(name).name or DEFAULT_FILENAME
+
+
+def _capped(request: Request, cap: int, too_big: HTTPException) -> Request:
+    """``request`` with a body stream that raises ``too_big`` as soon as more
+    than ``cap`` bytes have arrived (a missing or false Content-Length included)."""
+    seen = 0
+
+    async def receive():
+        nonlocal seen
+        message = await request.receive()
+        if message["type"] == "http.request":
+            seen += len(message.get("body", b""))
+            if seen > cap:
+                raise too_big
+        return message
+
+    return Request(request.scope, receive)
 
 
 def load_scene(data: bytes, filename: str, max_prims: int, max_polygon_vertices: int = 4096):

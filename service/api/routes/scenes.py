@@ -38,21 +38,26 @@ async def upload_scene(request: Request, response: Response, owner: OwnerDep, se
     429 with Retry-After while max_parallel_uploads uploads are being read."""
     gate = request.app.state.uploads
     gate.enter()
-    try:
+    try:  # the slot is held until the bytes are stored: at most max_parallel_uploads files in memory
         data, name = await read_upload(request, settings.max_upload_bytes, filename)
-        scene = await gate.run(_load, data, name, settings.max_prims, settings.max_polygon_vertices)
+        meta, new = await gate.run(_accept, store, owner, data, name, settings)
     finally:
         gate.leave()
-    meta = scene_meta(scene, name)
-    if not store.add_scene(owner, meta["scene_id"], data, name, meta):
+    if not new:
         response.status_code = 200
     return ScenePublic.model_validate(meta)
 
 
-def _load(data: bytes, name: str, max_prims: int, max_polygon_vertices: int):
-    from service.scenes import load_scene
+def _accept(store, owner: str, data: bytes, name: str, settings) -> tuple[dict, bool]:
+    """Parse, describe and store an upload, on the parsing pool (hashing the
+    scene and sending the bytes to Redis take a while too); the parsed arrays
+    are freed before the store gets the bytes.  (meta, new to ``owner``)."""
+    from service.scenes import load_scene  # looked up per call: tests slow it down
 
-    return load_scene(data, name, max_prims, max_polygon_vertices)
+    scene = load_scene(data, name, settings.max_prims, settings.max_polygon_vertices)
+    meta = scene_meta(scene, name)
+    del scene
+    return meta, store.add_scene(owner, meta["scene_id"], data, name, meta)
 
 
 @router.get("/{scene_id}", response_model=ScenePublic, responses={404: {"model": ErrorPublic}})
