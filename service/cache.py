@@ -87,6 +87,14 @@ class StructureCache:
             owners.add(owner)
             return new, build_s
 
+    def owned(self, key: str, owner: str):
+        """The cached structure ``key`` if ``owner`` has had it, else None: a
+        look that records nothing (the structure route's, which must not tell
+        a tenant that another tenant built a structure again after it was dropped)."""
+        with self._lock:
+            paid = self._paid.get(key)
+            return self._entries.get(key) if paid is not None and owner in paid[1] else None
+
     def get_or_build(self, key: str, build, owner: str | None = None, wanted=lambda: True):
         # ``owner``: whose render builds, recorded as the structure appears
         # (a waiter of the same owner must not count as its first use).
