@@ -11,8 +11,9 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
 
 - ``P scene:{sid}``             hash: ``data`` (the uploaded bytes), ``filename`` (the first upload's:
   it tells the format), ``meta:{owner}`` (JSON ScenePublic of that owner's upload: its file name; a
-  scene is visible to the owners that uploaded it); expires ``scene_ttl_s`` after its last upload
-  or render request, or when its last owner deletes it
+  scene is visible to the owners that uploaded it) and ``until:{owner}`` (epoch s: that owner's
+  upload expires ``scene_ttl_s`` after the owner's last upload or render request of it, whatever
+  other owners do); the hash expires with its last owner's upload, or when its last owner deletes it
 - ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
   tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
   ``cache_hit`` ("1"/"0": the structure came from the cache or was built for this render; absent until
@@ -124,15 +125,19 @@ def assemble(width: int, height: int, tiles) -> np.ndarray:
     return image
 
 
-#: Drop one owner's record of a scene (ARGV[1], "meta:OWNER"); the scene goes
-#: with its last owner.  1 when the owner had a record, else 0.
+#: Drop one owner's (ARGV[1]) record of a scene, given the time ARGV[2]; the
+#: scene goes with its last owner whose upload has not expired.  1 when the
+#: owner had a live record, else 0.
 DELETE_SCENE_LUA = """
-if redis.call('HDEL', KEYS[1], ARGV[1]) == 0 then return 0 end
-local owned = 0
-for _, field in ipairs(redis.call('HKEYS', KEYS[1])) do
-  if string.sub(field, 1, 5) == 'meta:' then owned = 1 break end
+local expiry = redis.call('HGET', KEYS[1], 'until:' .. ARGV[1])
+redis.call('HDEL', KEYS[1], 'meta:' .. ARGV[1], 'until:' .. ARGV[1])
+if not expiry or tonumber(expiry) <= tonumber(ARGV[2]) then return 0 end
+for _, field in ipairs(redis.call('HKEYS', KEYS[1])) do  -- (not HGETALL: it would copy the scene's bytes)
+  if string.sub(field, 1, 6) == 'until:' and tonumber(redis.call('HGET', KEYS[1], field)) > tonumber(ARGV[2]) then
+    return 1
+  end
 end
-if owned == 0 then redis.call('DEL', KEYS[1]) end
+redis.call('DEL', KEYS[1])
 return 1
 """
 
@@ -153,14 +158,16 @@ class MemoryStore:
             del self._scenes[sid]
 
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
-        """Store a scene once; True when it is new to ``owner``."""
+        """Store a scene once; True when it is new to ``owner`` (or ``owner``'s
+        upload of it had expired)."""
         now = time.time()
         with self._lock:
             self._expire_scenes(now)
-            entry = self._scenes.setdefault(sid, {"data": data, "filename": filename, "meta": {}})
-            entry["expires"] = now + self.scene_ttl_s
-            new = owner not in entry["meta"]
-            entry["meta"].setdefault(owner, meta)
+            entry = self._scenes.setdefault(sid, {"data": data, "filename": filename, "meta": {}, "until": {}})
+            new = entry["until"].get(owner, 0.0) <= now
+            if new:
+                entry["meta"][owner] = meta
+            entry["until"][owner] = entry["expires"] = now + self.scene_ttl_s
             return new
 
     def scene_meta(self, owner: str, sid: str, touch: bool = False) -> dict | None:
@@ -172,8 +179,10 @@ class MemoryStore:
             if entry is None or entry["expires"] <= now:
                 self._scenes.pop(sid, None)
                 return None
-            if touch and owner in entry["meta"]:
-                entry["expires"] = now + self.scene_ttl_s
+            if entry["until"].get(owner, 0.0) <= now:  # each owner's upload lives by its own use
+                return None
+            if touch:
+                entry["until"][owner] = entry["expires"] = now + self.scene_ttl_s
             return entry["meta"].get(owner)
 
     def delete_scene(self, owner: str, sid: str) -> bool:
@@ -181,9 +190,11 @@ class MemoryStore:
         owner; False when ``owner`` had none."""
         with self._lock:
             entry = self._scenes.get(sid)
-            if entry is None or entry["meta"].pop(owner, None) is None:
+            now = time.time()
+            if entry is None or entry["until"].pop(owner, 0.0) <= now:
                 return False
-            if not entry["meta"]:
+            entry["meta"].pop(owner, None)
+            if not any(until > now for until in entry["until"].values()):
                 del self._scenes[sid]
             return True
 
@@ -321,21 +332,31 @@ class RedisStore:
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
         key = self.scene_key(sid)
         pipe = self.redis.pipeline(transaction=True)
+        now = time.time()
+        pipe = self.redis.pipeline(transaction=True)
+        pipe.hget(key, f"until:{owner}")
         pipe.hsetnx(key, "data", data)
         pipe.hsetnx(key, "filename", filename)
-        pipe.hsetnx(key, f"meta:{owner}", json.dumps(meta))
+        pipe.hset(key, mapping={f"meta:{owner}": json.dumps(meta), f"until:{owner}": now + self.scene_ttl})
         pipe.expire(key, self.scene_ttl)
-        return bool(pipe.execute()[-2])
+        until = pipe.execute()[0]
+        return until is None or float(until) <= now
 
     def scene_meta(self, owner: str, sid: str, touch: bool = False) -> dict | None:
         key = self.scene_key(sid)
-        meta = self.redis.hget(key, f"meta:{owner}")
-        if meta and touch:
-            self.redis.expire(key, self.scene_ttl)
-        return json.loads(meta) if meta else None
+        now = time.time()
+        meta, until = self.redis.hmget(key, f"meta:{owner}", f"until:{owner}")
+        if meta is None or until is None or float(until) <= now:  # each owner's upload lives by its own use
+            return None
+        if touch:
+            pipe = self.redis.pipeline(transaction=True)
+            pipe.hset(key, f"until:{owner}", now + self.scene_ttl)
+            pipe.expire(key, self.scene_ttl)
+            pipe.execute()
+        return json.loads(meta)
 
     def delete_scene(self, owner: str, sid: str) -> bool:
-        return bool(self._delete_scene(keys=[self.scene_key(sid)], args=[f"meta:{owner}"]))
+        return bool(self._delete_scene(keys=[self.scene_key(sid)], args=[owner, time.time()]))
 
     def scene_data(self, sid: str) -> tuple[bytes, str] | None:
         data, filename = self.redis.hmget(self.scene_key(sid), "data", "filename")

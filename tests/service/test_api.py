@@ -114,9 +114,31 @@ def test_a_scene_is_deleted_per_key_and_expires_after_its_ttl():
     with make_client(scene_ttl_s=1) as c:
         store = c.app.state.store
         sid = upload(c).json()["scene_id"]
-        store._scenes[sid]["expires"] -= 2  # as if 2 s had passed: no sleeping in tests
+        entry = store._scenes[sid]
+        entry["expires"] -= 2  # as if 2 s had passed: no sleeping in tests
+        entry["until"] = {k: v - 2 for k, v in entry["until"].items()}
         assert_error(c.get(f"/v1/scenes/{sid}"), 404, "not_found")
         assert store._scenes == {}
+
+
+def test_each_keys_upload_expires_by_its_own_use_not_another_keys():
+    """Two keys upload one scene; only the first keeps using it.  The
+    second's upload expires on its own schedule (nothing a key reads depends
+    on another key's activity), while the bytes stay for the first."""
+    a, b = {"X-API-Key": "key-a"}, {"X-API-Key": "key-b"}
+    with make_client(api_keys=["key-a", "key-b"], scene_ttl_s=100) as c:
+        store = c.app.state.store
+        sid = upload(c, headers=a).json()["scene_id"]
+        assert upload(c, headers=b).status_code == 201
+        owner_b = next(o for o in store._scenes[sid]["until"] if o != next(iter(store._scenes[sid]["until"])))
+        store._scenes[sid]["until"][owner_b] -= 200  # b's 100 s have passed; a used it since
+        assert c.post(f"/v1/scenes/{sid}/renders", json={}, headers=a).status_code == 202
+        assert_error(c.get(f"/v1/scenes/{sid}", headers=b), 404, "not_found")
+        assert_error(c.post(f"/v1/scenes/{sid}/renders", json={}, headers=b), 404, "not_found")
+        assert c.get(f"/v1/scenes/{sid}", headers=a).status_code == 200
+        assert upload(c, headers=b).status_code == 201  # new to b again
+        assert c.delete(f"/v1/scenes/{sid}", headers=a).status_code == 204
+        assert c.get(f"/v1/scenes/{sid}", headers=b).status_code == 200
 
 
 def test_embedded_renders_are_freed_result_ttl_after_they_finish():

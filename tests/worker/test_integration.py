@@ -240,3 +240,16 @@ def test_scenes_in_redis_expire_and_go_with_their_last_owner(client, redis_db):
     assert client.delete(f"/v1/scenes/{sid}", headers=KEY_B).status_code == 204
     assert not redis_db.exists(key)
     assert client.delete(f"/v1/scenes/{sid}", headers=KEY_B).status_code == 404
+
+    # Each key's upload lives by its own use: B's expires while A keeps rendering.
+    assert upload(client, data, headers=KEY_A) == sid and upload(client, data, headers=KEY_B) == sid
+    owners = [f.decode()[6:] for f in redis_db.hkeys(key) if f.startswith(b"until:")]
+    assert len(owners) == 2
+    render(client, sid, {"accel": {"kind": "regular"}, "tile_size": 16})  # A's request
+    fresh = {o: float(redis_db.hget(key, f"until:{o}")) for o in owners}
+    b_owner = min(fresh, key=fresh.get)  # the one A's render did not touch
+    redis_db.hset(key, f"until:{b_owner}", time.time() - 1)
+    assert client.get(f"/v1/scenes/{sid}", headers=KEY_B).status_code == 404
+    assert client.get(f"/v1/scenes/{sid}", headers=KEY_A).status_code == 200
+    assert client.delete(f"/v1/scenes/{sid}", headers=KEY_A).status_code == 204
+    assert not redis_db.exists(key)  # A was the last owner whose upload had not expired
