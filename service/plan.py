@@ -96,3 +96,12 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
             limit="max_tiles",
         )
     return RenderPlan(camera, options, kind, params, body.tile_size, rects, structure_key(content_hash, kind, params), content_hash)
+
+
+def initial_state(owner: str, scene_id: str, plan: RenderPlan, now: float) -> dict:
+    """The state a new render of ``plan`` starts in (what the stores keep)."""
+    return {
+        "owner": owner, "scene_id": scene_id, "status": "queued", "tiles_total": len(plan.rects),
+        "width": plan.camera["width"], "height": plan.camera["height"], "tile_size": plan.tile_size,
+        "accel": {"kind": plan.kind, "params": plan.params}, "camera": plan.camera, "created": now,
+    }

@@ -201,3 +201,62 @@ class HealthPublic(BaseModel):
     mode: Literal["embedded", "redis"]
     redis: dict
     workers: dict
+
+
+# -- batches: many views of one scene --------------------------------------------
+class OrbitCreate(BaseModel):
+    """A turntable (core.render.camera.orbit_cameras): ``frames`` views on a
+    circle about the camera's up axis, each looking at the centre.  Left out,
+    centre, radius and elevation come from the batch's camera (its ``at``, its
+    eye's distance and height), and frame 0 is that camera's own view."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frames: int = Field(ge=1, description="views of a full turn (at most the service's max_batch_frames)")
+    centre: tuple[Coord, Coord, Coord] | None = None
+    radius: float | None = Field(None, gt=0, le=MAX_COORD)
+    elevation: float | None = Field(None, gt=-90, lt=90, description="degrees above the plane perpendicular to up")
+
+
+class BatchCreate(RenderCreate):
+    """Many views of one scene in one request: ``cameras`` (each filled in
+    from ``camera``, then the scene's) or an ``orbit``, one of the two; every
+    other field as for one render, the same for every view.  All views share
+    one structure, built once, and their tiles go through the same queue.
+    Every view is checked before any is queued: the 422 names each bad one
+    by its index (``body.cameras.3``)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"orbit": {"frames": 36}, "camera": {"width": 256, "height": 256}},
+        {"cameras": [{"from": [0, -6, 2]}, {"from": [6, 0, 2]}], "sampling": "corners"},
+    ]})
+
+    cameras: list[CameraCreate] | None = Field(None, min_length=1)
+    orbit: OrbitCreate | None = None
+    fps: float = Field(12.0, gt=0, le=100, description="frames per second of the batch's animation")
+
+
+BatchStatus = Literal["queued", "running", "done", "failed", "cancelled"]
+
+
+class FramePublic(BaseModel):
+    index: int
+    render_id: str = Field(description="the frame's render: GET /v1/renders/{render_id} has its full status")
+    status: RenderStatus
+    tiles_done: int
+    tiles_total: int
+    cache_hit: bool | None
+
+
+class BatchPublic(BaseModel):
+    batch_id: str
+    scene_id: str
+    status: BatchStatus = Field(description="done when every frame is; failed or cancelled when one is; "
+                                            "running once a frame has started")
+    frames_done: int
+    frames_total: int
+    builds: int = Field(description="frames whose structure was built for them (1 for a new scene, 0 when "
+                                    "it was cached): the whole batch shares one structure")
+    fps: float
+    frames: list[FramePublic]
+    error: str | None = Field(None, description="the first failed frame's reason")

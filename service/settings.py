@@ -47,6 +47,8 @@ class Settings(BaseSettings):
     """Largest width x height of a render (422)."""
     max_samples: int = Field(64, ge=1)
     """Most samples per pixel a render may ask for (422)."""
+    max_batch_frames: int = Field(360, ge=1)
+    """Most views one batch may render (422 above it)."""
     max_tiles: int = Field(16384, ge=1)
     """Most tiles one render may be split into (422): raise the tile size instead."""
 

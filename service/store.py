@@ -30,6 +30,8 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
 - ``P render:{rid}:tile:{i}``   hash: ``rgb`` float32 little-endian C-order (h, w, 3) bytes, ``stats`` JSON,
   ``rect`` "x0,y0,x1,y1", ``by`` the worker's name
 - ``P render:{rid}:png``        the stitched PNG
+- ``P batch:{bid}``             JSON batch record (owner, scene_id, renders: the frames' render ids, fps,
+  created); expires ``result_ttl_s`` after it was last read
 - ``P renders:active``          set of render ids the watchdog looks after
 - ``P struct:{key}`` / ``P struct:{key}:lock``  the structure cache (service.cache.structure_key) and its build lock
 - ``P struct:{key}:build_s``    seconds the structure's build took; ``P struct:{key}:owners`` set of the owners
@@ -149,6 +151,7 @@ class MemoryStore:
         self._lock = threading.Lock()
         self._scenes: dict[str, dict] = {}
         self._renders: dict[str, dict] = {}
+        self._batches: dict[str, dict] = {}
         self.scene_ttl_s = float(scene_ttl_s)
         self.result_ttl_s = float(result_ttl_s)
 
@@ -264,6 +267,21 @@ class MemoryStore:
 
     def partial_tiles(self, rid: str) -> list[tuple]:
         return [(rect, rgb) for rect, rgb, _ in self.tiles(rid).values()]
+
+    # batches
+    def create_batch(self, bid: str, record: dict) -> None:
+        with self._lock:
+            self._batches[bid] = dict(record)
+
+    def batch(self, owner: str, bid: str) -> dict | None:
+        """The batch record (owner, scene_id, renders, fps, created), None when
+        missing or not ``owner``'s; it goes when its last frame's render has."""
+        with self._lock:
+            record = self._batches.get(bid)
+            if record is not None and not any(r in self._renders for r in record["renders"]):
+                del self._batches[bid]
+                return None
+        return None if record is None or record["owner"] != owner else record
 
     def ping(self) -> dict:
         return {"configured": False}
@@ -420,6 +438,24 @@ class RedisStore:
 
     def png(self, rid: str) -> bytes | None:
         return self.redis.get(self.render_keys(rid)["png"])
+
+    # batches
+    def batch_key(self, bid: str) -> str:
+        return f"{self.prefix}batch:{bid}"
+
+    def create_batch(self, bid: str, record: dict) -> None:
+        self.redis.set(self.batch_key(bid), json.dumps(record), ex=self.ttl)
+
+    def batch(self, owner: str, bid: str) -> dict | None:
+        """The batch record, None when missing or not ``owner``'s.  Reading it
+        restarts its time to live, so it lasts as long as its renders are read."""
+        key = self.batch_key(bid)
+        pipe = self.redis.pipeline(transaction=False)
+        pipe.get(key)
+        pipe.expire(key, self.ttl)
+        raw, _ = pipe.execute()
+        record = json.loads(raw) if raw else None
+        return None if record is None or record["owner"] != owner else record
 
     def ping(self) -> dict:
         t0 = time.perf_counter()

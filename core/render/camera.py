@@ -196,13 +196,15 @@ def orbit_cameras(base: Camera, frames: int, centre=None, radius: float | None =
 
     Defaults come from ``base``: the centre is its ``at``, the radius its
     eye's distance from the centre, the elevation (degrees above the plane
-    perpendicular to ``up``) its eye's, and frame 0 sits at its eye's azimuth.
+    perpendicular to ``up``) its eye's, and frame 0 sits at its eye's azimuth
+    (with all three defaults, frame 0 is exactly ``base``).
     Frame k is ``360 k / frames`` degrees further, counter-clockwise seen from
     ``up``.  AdagridError for a circle no camera can look from (zero radius,
     elevation at or beyond +-90 degrees)."""
     frames = int(frames)
     if frames < 1:
         raise AdagridError(f"orbit: {frames} frames; give at least 1")
+    own = centre is None and radius is None and elevation is None  # the circle through base.eye
     c = np.asarray(base.at if centre is None else centre, dtype=np.float64).reshape(3)
     axis = _unit(np.asarray(base.up, dtype=np.float64).reshape(3), "up")
     v = np.asarray(base.eye, dtype=np.float64).reshape(3) - c
@@ -227,5 +229,7 @@ def orbit_cameras(base: Camera, frames: int, centre=None, radius: float | None =
     for k in range(frames):
         az = 2.0 * math.pi * k / frames
         eye = c + r * (math.cos(el) * (math.cos(az) * e1 + math.sin(az) * e2) + math.sin(el) * axis)
+        if k == 0 and own:  # exactly the camera's own view, not its rounding
+            eye = base.eye
         cams.append(replace(base, eye=tuple(map(float, eye)), at=tuple(map(float, c))))
     return cams

@@ -37,7 +37,7 @@ def test_orbit_keeps_centre_radius_elevation_and_steps_evenly(up):
     r0 = np.linalg.norm(v0)
     el0 = math.asin(float(v0 @ axis) / r0)
     assert len(cams) == 12
-    np.testing.assert_allclose(cams[0].eye, base.eye, atol=1e-12 * r0)  # frame 0 is the camera's own view
+    assert cams[0] == base  # frame 0 is the camera's own view, exactly
     flats = []
     for c in cams:
         assert c.at == base.at and c.up == base.up and (c.angle, c.width, c.height) == (40.0, 64, 48)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Response
 from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import ExecutorDep, OwnerDep, SettingsDep, StoreDep
-from service.plan import plan_render
+from service.plan import initial_state, plan_render
 from service.schemas import TERMINAL, ErrorPublic, RenderCreate, RenderPublic
 from service.store import assemble, render_public
 
@@ -25,11 +25,7 @@ def create_render(scene_id: str, body: RenderCreate, response: Response, owner: 
         raise HTTPException(404, f"no scene {scene_id}: upload it with POST /v1/scenes")
     plan = plan_render(settings, meta["content_hash"], meta["camera"], body)
     rid = uuid.uuid4().hex
-    state = {
-        "owner": owner, "scene_id": scene_id, "status": "queued", "tiles_total": len(plan.rects),
-        "width": plan.camera["width"], "height": plan.camera["height"], "tile_size": plan.tile_size,
-        "accel": {"kind": plan.kind, "params": plan.params}, "camera": plan.camera, "created": time.time(),
-    }
+    state = initial_state(owner, scene_id, plan, time.time())
     executor.submit(rid, scene_id, plan, state)
     response.headers["Location"] = f"/v1/renders/{rid}"
     return render_public(rid, dict(state, tiles_done=0))
