@@ -254,6 +254,11 @@ async function render(preview) {
     return;
   }
   run.id = r.render_id;
+  if (preview) {  // for tests and the curious: the previews asked for, and the last one's id
+    const c = $("image");
+    c.dataset.previews = String(Number(c.dataset.previews || 0) + 1);
+    c.dataset.lastPreview = run.id;
+  }
   if (seq !== view.seq) { api("DELETE", `/v1/renders/${run.id}`).catch(() => {}); return; }
   if (!preview) prepareCanvas(full);
   await follow(run, full);

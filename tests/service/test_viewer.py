@@ -176,8 +176,11 @@ def test_orbiting_renders_again_from_the_cache(page, server):
     page.mouse.up()
     second = wait_image(page, other_than=first)
     assert page.text_content("#cache") == "cache hit"
+    assert int(page.get_attribute("#image", "data-previews")) >= 1  # the first move asks for one
     with server.api() as api:
         a, b = api.get(f"/v1/renders/{first}").json(), api.get(f"/v1/renders/{second}").json()
+        preview = api.get(f"/v1/renders/{page.get_attribute('#image', 'data-last-preview')}").json()
+    assert (preview["width"], preview["height"]) == (40, 30) and preview["status"] in ("done", "cancelled")
     assert b["cache_hit"] is True and (b["width"], b["height"]) == (160, 120)
     assert a["camera"]["at"] == b["camera"]["at"] and a["camera"]["from"] != b["camera"]["from"]
     ea, eb, at = (np.array(v) for v in (a["camera"]["from"], b["camera"]["from"], a["camera"]["at"]))
