@@ -227,6 +227,13 @@ def test_a_bad_file_shows_the_services_error_with_its_line(page, server):
     text = page.text_content("#error")
     assert "line 11" in text and "'zz' is not a number" in text and "bad.nff" in text, text
     assert page.get_attribute("#image", "data-render-id") in (None, "")
+    # the same, dropped on the page
+    dropped = page.evaluate_handle(
+        "text => { const dt = new DataTransfer(); dt.items.add(new File([text], 'dropped.nff')); return dt; }",
+        BAD_SCENE.decode())
+    page.dispatch_event("#drop", "drop", {"dataTransfer": dropped})
+    page.wait_for_function("document.getElementById('error').textContent.includes('dropped.nff')")
+    assert "line 11" in page.text_content("#error")
 
 
 def test_api_keys_the_page_asks_and_each_key_sees_its_own(page, keyed_server):
