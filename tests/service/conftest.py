@@ -50,11 +50,16 @@ def client():
 
 def wait_done(client, render_id: str, headers=None, timeout: float = 120.0) -> dict:
     """Poll a render until it reaches a terminal status; its last status body."""
+    return wait_finished(client, f"/v1/renders/{render_id}", headers, timeout)
+
+
+def wait_finished(client, path: str, headers=None, timeout: float = 120.0) -> dict:
+    """Poll ``path`` (a render or a batch) until its status is terminal; its last body."""
     deadline = time.monotonic() + timeout
     while True:
-        body = client.get(f"/v1/renders/{render_id}", headers=headers).json()
+        body = client.get(path, headers=headers).json()
         if body["status"] in ("done", "failed", "cancelled"):
             return body
         if time.monotonic() > deadline:
-            raise AssertionError(f"render {render_id} still {body['status']} after {timeout} s: {body}")
+            raise AssertionError(f"{path} still {body['status']} after {timeout} s: {body}")
         time.sleep(0.02)

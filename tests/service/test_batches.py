@@ -18,21 +18,13 @@ from core.render.tiles import render_image
 from core.scene.io import load_scene_bytes
 from service.plan import camera_from_dict
 from tests.conftest import spd_path
-from tests.service.conftest import OTHER_SCENE, SCENE, make_client
+from tests.service.conftest import OTHER_SCENE, SCENE, make_client, wait_done, wait_finished
 
 KEY_A, KEY_B = {"X-API-Key": "alpha"}, {"X-API-Key": "beta"}
 
 
 def _wait(client, bid: str, headers=None, timeout: float = 300.0) -> dict:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while True:
-        body = client.get(f"/v1/batches/{bid}", headers=headers).json()
-        if body["status"] in ("done", "failed", "cancelled"):
-            return body
-        assert time.monotonic() < deadline, body
-        time.sleep(0.05)
+    return wait_finished(client, f"/v1/batches/{bid}", headers, timeout)
 
 
 def _reference(data: bytes, name: str, camera, kind: str = "adaptive", sampling: str = "center") -> bytes:
@@ -140,8 +132,6 @@ def test_orbit_frame_zero_is_the_scene_cameras_own_view(frames):
         sid = c.post("/v1/scenes?filename=s.nff", content=SCENE).json()["scene_id"]
         final = _wait(c, c.post(f"/v1/scenes/{sid}/batches", json={"orbit": {"frames": frames}}).json()["batch_id"])
         single = c.post(f"/v1/scenes/{sid}/renders", json={}).json()["render_id"]
-        from tests.service.conftest import wait_done
-
         assert wait_done(c, single)["status"] == "done"
         f0 = c.get(f"/v1/batches/{final['batch_id']}/frames/0.png").content
         cam = c.get(f"/v1/renders/{final['frames'][0]['render_id']}").json()["camera"]
