@@ -126,14 +126,17 @@ def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
                   args=["" if build_s is None else repr(float(build_s)), int(spec["structure_ttl_s"])], client=client)
 
 
-def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, live=None, on_store=None):
+def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, live=None, on_store=None,
+                   stopping=None):
     """The structure of ``spec`` -> ``(structure, built, build_s)``.
 
     ``on_build()`` is called by the one worker that builds, before it builds.
     ``live``: the render statuses that still want the structure; once the
     render (``spec["keys"]["state"]``) has another, the build or the wait for
     another worker's build stops with core.errors.Cancelled, storing nothing
-    (``render_gone``).  None: never stop.  ``on_store(pipe, build_s)`` adds
+    (``render_gone``).  None: never stop.  ``stopping``, an Event, stops them
+    the same way once set (the worker's warm shutdown: the lock goes to
+    another worker rather than holding the exit for a whole build).  ``on_store(pipe, build_s)`` adds
     commands to the transaction that stores a build (``record_owner``), so
     they land with the structure."""
     from core.accel.serialize import CorruptStructure, structure_from_bytes, structure_to_bytes
@@ -141,7 +144,8 @@ def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=No
     from core.errors import stop_if
 
     keys = spec["keys"]
-    cancelled = None if live is None else render_gone(redis, keys["state"], live)
+    gone = None if live is None else render_gone(redis, keys["state"], live)
+    cancelled = gone if stopping is None else (lambda: stopping.is_set() or (gone is not None and gone()))
     key, lock = keys["structure"], keys["structure_lock"]
     s = cache.get(key)
     if s is not None:

@@ -360,6 +360,7 @@ def trace_tiles(spec_key: str) -> dict:
             redis, spec, scene, STATE.structures, STATE.leases,
             on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
             live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
+            stopping=STOPPING,  # and so does a warm shutdown (SIGTERM): another worker builds
             on_store=lambda pipe, seconds: record_owner(redis, spec, seconds, client=pipe),
         )
         if not built:  # a build recorded its render's cache facts as it stored the structure

@@ -100,3 +100,32 @@ def test_a_worker_whose_record_redis_lost_registers_again(stack):
     assert redis.hget(f"rq:worker:{name}", "birth") is not None
     assert wait_for(lambda: client.get("/v1/health").json()["workers"].get("count") == 2, 30)
     assert workers.alive("l1")
+
+
+def test_sigterm_during_a_build_stops_it_and_a_fresh_worker_finishes_the_render(stack):
+    """A warm shutdown must not wait for a long build: the builder stops,
+    stores nothing and releases the lock; a worker started later builds and
+    finishes the render, which never failed meanwhile."""
+    from core.scene.generators import teapot
+    from tests.worker.test_cancel_build import SLOW
+
+    client, workers, redis = stack
+    buf = io.StringIO()
+    write_nff(teapot(24), buf)
+    sid = client.post("/v1/scenes?filename=pot.nff", content=buf.getvalue().encode()).json()["scene_id"]
+    rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": SLOW, "camera": {"width": 48, "height": 48},
+                                                          "tile_size": 16}).json()["render_id"]
+    assert wait_for(lambda: client.get(f"/v1/renders/{rid}").json()["status"] == "building", 120)
+    import json
+
+    keys = json.loads(redis.get(f"{PREFIX}render:{rid}:spec"))["keys"]
+    for name in ("l1", "l2"):
+        workers.procs[name].send_signal(signal.SIGTERM)
+    assert wait_for(lambda: not workers.alive("l1") and not workers.alive("l2"), 60)
+    assert not redis.exists(keys["structure"]) and not redis.exists(keys["structure_lock"])
+    assert client.get(f"/v1/renders/{rid}").json()["status"] == "building"  # waiting, not failed
+
+    workers.start("l3")
+    workers.wait_ready(["l3"])
+    final = wait_done(client, rid, timeout=240)
+    assert final["status"] == "done" and final["tiles_done"] == final["tiles_total"] == 9, final
