@@ -27,6 +27,7 @@ import numba
 
 from core.errors import AdagridError, Cancelled
 from service.cache import StructureCache
+from service.metrics import MemoryMetrics, build_fields, tile_fields
 from service.plan import RenderPlan, camera_from_dict
 from service.store import MemoryStore, assemble
 
@@ -56,6 +57,9 @@ class EmbeddedExecutor:
         self._scene_lock = threading.Lock()
         self._cancelled: set[str] = set()
         self._closing = threading.Event()
+        self.metrics = MemoryMetrics()  #: what GET /metrics reports (service.metrics)
+        self._waiting: dict[str, int] = {}  #: render id -> its tiles no tile thread has started
+        self._waiting_lock = threading.Lock()
 
     # -- the executor interface (shared with service.queue.RQExecutor) ---------
     def start(self) -> None:
@@ -71,6 +75,9 @@ class EmbeddedExecutor:
 
     def submit(self, rid: str, scene_id: str, plan: RenderPlan, state: dict) -> None:
         self.store.create_render(rid, state)
+        with self._waiting_lock:
+            self._waiting[rid] = len(plan.rects)
+        self.metrics.render("submitted")
         self._renders.submit(self._run, rid, scene_id, plan)
 
     def cancel(self, rid: str) -> bool:
@@ -79,10 +86,25 @@ class EmbeddedExecutor:
         ok = self.store.transition(rid, "cancelled", ("queued", "building", "tracing", "stitching"))
         if ok:
             self.store.update_render(rid, finished=time.time())
+            self.metrics.render("cancelled")
+            self._not_waiting(rid)
         return ok
 
     def health(self) -> dict:
         return {"kind": "threads", "reachable": True, "count": self.settings.threads}
+
+    def waiting_tiles(self) -> int:
+        """Tiles of live renders that no tile thread has started yet."""
+        with self._waiting_lock:
+            return sum(self._waiting.values())
+
+    def _not_waiting(self, rid: str, tiles: int | None = None) -> None:
+        """``tiles`` of ``rid`` have started (None: the render left, all of them)."""
+        with self._waiting_lock:
+            if tiles is None:
+                self._waiting.pop(rid, None)
+            elif rid in self._waiting:
+                self._waiting[rid] -= tiles
 
     # -- one render ------------------------------------------------------------
     def _scene(self, sid: str):
@@ -112,10 +134,13 @@ class EmbeddedExecutor:
         except Exception as err:  # an internal fault: log it, tell the client only its kind
             log.exception("render %s failed", rid)
             self._fail(rid, f"internal error ({type(err).__name__}) while rendering; the service log has the details")
+        finally:
+            self._not_waiting(rid)
 
     def _fail(self, rid: str, reason: str) -> None:
         if self.store.transition(rid, "failed", ("queued", "building", "tracing", "stitching")):
             self.store.update_render(rid, error=reason, finished=time.time())
+            self.metrics.render("failed")
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
         from core.accel.structure import build_accel
@@ -138,6 +163,7 @@ class EmbeddedExecutor:
         )
         # The facts; service.store.render_public decides what the owner is told.
         owner_new, structure_build_s = self.cache.own(plan.structure_key, owner)
+        self.metrics.add({**build_fields(build_s), "cache:miss": 1} if built else {"cache:hit": 1})
         store.update_render(rid, cache_hit=not built, build_s=build_s, owner_new=owner_new,
                             structure_build_s=structure_build_s)
         if not store.transition(rid, "tracing", ("queued", "building")):
@@ -171,10 +197,12 @@ class EmbeddedExecutor:
         store.update_render(rid, stats=stats, workers={"embedded": len(tiles)}, stitch_s=time.perf_counter() - t0)
         if store.transition(rid, "done", ("stitching",)):
             store.update_render(rid, finished=time.time())
+            self.metrics.render("done")
 
     def _tile(self, rid, index, rect, scene, structure, camera, options) -> None:
         from core.render.tiles import render_tile
 
+        self._not_waiting(rid, 1)
         if rid in self._cancelled or self._closing.is_set():
             return
         for attempt in range(1, self.settings.max_attempts + 1):
@@ -188,5 +216,7 @@ class EmbeddedExecutor:
                 if attempt == self.settings.max_attempts:
                     raise
                 log.warning("render %s tile %d failed (attempt %d), retrying", rid, index, attempt, exc_info=True)
-        self.store.add_trace_time(rid, time.perf_counter() - t0)
+        seconds = time.perf_counter() - t0
+        self.store.add_trace_time(rid, seconds)
         self.store.put_tile(rid, index, rect, rgb, stats)
+        self.metrics.add(tile_fields([seconds], stats["rays"]["total"]))

@@ -15,7 +15,9 @@ has.  The spec (version 2)::
      "keys": every key of the render (service.store.RedisStore.render_keys) plus
              "structure" and "structure_lock" (service.cache.structure_key),
      "queue", "job_prefix", "lease_s", "batch_s", "max_attempts", "result_ttl_s",
-     "structure_ttl_s", "job_timeout_s"}
+     "structure_ttl_s", "job_timeout_s",
+     "metrics": the bucket bounds of the counters a worker adds to keys["metrics"]
+                (service.metrics.spec_block; without it a worker counts nothing)}
 
 Tiles are pulled, not pushed.  The tile indices wait in the list
 ``keys["todo"]`` (tile i is core.render.tiles.tile_rects(...)[i]); the
@@ -68,6 +70,7 @@ from redis.exceptions import RedisError
 from rq import Queue, Retry, Worker
 from rq.serializers import JSONSerializer
 
+from service.metrics import RedisMetrics, spec_block
 from service.plan import RenderPlan
 from service.schemas import TERMINAL
 from service.store import RedisStore
@@ -94,6 +97,7 @@ class RQExecutor:
         self._thread: threading.Thread | None = None
         self._token = secrets.token_hex(8)
         self._workerless_since: float | None = None  #: when the watchdog last saw no live worker come
+        self.metrics = RedisMetrics(self.redis, store.metrics_key())  #: what GET /metrics reports
 
     # -- the executor interface ----------------------------------------------
     def start(self) -> None:
@@ -133,6 +137,7 @@ class RQExecutor:
             "result_ttl_s": s.result_ttl_s,
             "structure_ttl_s": s.structure_ttl_s,
             "job_timeout_s": s.job_timeout_s,
+            "metrics": spec_block(),
         }
         n = len(plan.rects)
         pipe = self.redis.pipeline(transaction=True)
@@ -142,6 +147,7 @@ class RQExecutor:
         pipe.execute()
         # The tiles must wait in todo before a slot can start, and the state before either.
         self.store.create_render(rid, dict(state, last_progress=state["created"]), spec)
+        self.metrics.render("submitted")
         slots = min(n, s.slots_per_render)
         self.queue.enqueue_many([self._job_data(spec, "slot", TILE_FUNC, [keys["spec"]]) for _ in range(slots)])
 
@@ -154,7 +160,17 @@ class RQExecutor:
             self.store.update_render(rid, finished=time.time())
             self.redis.delete(keys["todo"])
             self.redis.srem(keys["active"], rid)
+            self.metrics.render("cancelled")
         return ok
+
+    def waiting_tiles(self) -> int:
+        """Tiles waiting in the todo lists of the active renders (not yet
+        claimed by a worker): one SMEMBERS and one pipeline of LLENs."""
+        renders = self.redis.smembers(self.store.render_keys("_")["active"])
+        pipe = self.redis.pipeline(transaction=False)
+        for rid in renders:
+            pipe.llen(self.store.render_keys(rid.decode())["todo"])
+        return sum(pipe.execute()) if renders else 0
 
     def health(self) -> dict:
         """Workers of the queue whose heartbeat is fresh (``count``, ``names``),
@@ -200,6 +216,7 @@ class RQExecutor:
                       "killed or out of memory; check the workers' logs and memory, then render again")
             if self.store.transition(rid, "failed", _LIVE):
                 self.store.update_render(rid, error=reason, finished=time.time())
+                self.metrics.render("failed")
             self.redis.srem(keys["active"], rid)
             return False
         log.warning("render %s: re-enqueueing %s (%s)", rid, name, why)
@@ -242,6 +259,7 @@ class RQExecutor:
             rid = raw.decode()
             if stranded and self.store.transition(rid, "failed", _LIVE):
                 self.store.update_render(rid, error=stranded, finished=now)
+                self.metrics.render("failed")
                 self.redis.srem(active, rid)
                 continue
             spec_raw = self.redis.get(self.store.render_keys(rid)["spec"])

@@ -33,6 +33,7 @@ name it needs travels in the render's job spec (``spec["keys"]``, see
 - ``P batch:{bid}``             JSON batch record (owner, scene_id, renders: the frames' render ids, fps,
   created); expires ``result_ttl_s`` after it was last read
 - ``P renders:active``          set of render ids the watchdog looks after
+- ``P metrics``                 hash of the operator counters (fields in service.metrics), never expires
 - ``P struct:{key}`` / ``P struct:{key}:lock``  the structure cache (service.cache.structure_key) and its build lock
 - ``P struct:{key}:build_s``    seconds the structure's build took; ``P struct:{key}:owners`` set of the owners
   whose renders have had it (reset to the builder's when it is built).  Both expire with the structure
@@ -339,7 +340,12 @@ class RedisStore:
             "tile": f"{base}:tile:",
             "png": f"{base}:png",
             "active": f"{self.prefix}renders:active",
+            "metrics": self.metrics_key(),
         }
+
+    def metrics_key(self) -> str:
+        """The hash of counters every worker and API process adds to (service.metrics)."""
+        return f"{self.prefix}metrics"
 
     def structure_keys(self, key: str) -> dict[str, str]:
         base = f"{self.prefix}struct:{key}"

@@ -34,7 +34,9 @@ return 0
 #: the facts service.store.render_public tells its owner from (issue 16, item
 #: 5: a tenant learns nothing of another tenant's use of the cache).
 #:
-#: KEYS: 1 owners set, 2 build seconds, 3 the structure, 4 the render state hash.
+#: KEYS: 1 owners set, 2 build seconds, 3 the structure, 4 the render state hash,
+#: 5 (optional) the metrics hash: the render's first fact counts ``cache:miss``
+#: (a build) or ``cache:hit`` there, once per render however many slots it has.
 #: ARGV: 1 the build's seconds when this render built the structure (run in the
 #: transaction that stores it: a new structure, whose owners restart with the
 #: builder's), else "", 2 the structure's TTL s.  The owner is the state's.
@@ -52,9 +54,14 @@ local new = redis.call('SADD', KEYS[1], owner)
 local ttl = redis.call('PTTL', KEYS[3])
 if ttl > 0 then redis.call('PEXPIRE', KEYS[1], ttl) else redis.call('EXPIRE', KEYS[1], ARGV[2]) end
 if ARGV[1] ~= '' then
+  if KEYS[5] and redis.call('HEXISTS', KEYS[4], 'cache_hit') == 0 then
+    redis.call('HINCRBY', KEYS[5], 'cache:miss', 1)
+  end
   redis.call('HSET', KEYS[4], 'cache_hit', '0', 'build_s', ARGV[1])
 else
-  redis.call('HSETNX', KEYS[4], 'cache_hit', '1')
+  if redis.call('HSETNX', KEYS[4], 'cache_hit', '1') == 1 and KEYS[5] then
+    redis.call('HINCRBY', KEYS[5], 'cache:hit', 1)
+  end
   if new == 1 then
     redis.call('HSET', KEYS[4], 'owner_new', '1', 'structure_build_s', redis.call('GET', KEYS[2]) or '0')
   end
@@ -122,8 +129,11 @@ def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
     structure (on ``client``, the transaction storing it), else None."""
     keys = spec["keys"]
     script = redis.register_script(OWNER_LUA)
-    return script(keys=[keys["structure_owners"], keys["structure_build_s"], keys["structure"], keys["state"]],
-                  args=["" if build_s is None else repr(float(build_s)), int(spec["structure_ttl_s"])], client=client)
+    names = [keys["structure_owners"], keys["structure_build_s"], keys["structure"], keys["state"]]
+    if "metrics" in spec:  # the service asked for counts (service/metrics.py)
+        names.append(keys["metrics"])
+    return script(keys=names, args=["" if build_s is None else repr(float(build_s)), int(spec["structure_ttl_s"])],
+                  client=client)
 
 
 def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, live=None, on_store=None,

@@ -18,6 +18,7 @@ and the in-memory structure LRU -- stays warm from job to job.
 
 from __future__ import annotations
 
+import bisect
 import json
 import logging
 import os
@@ -42,12 +43,14 @@ LIVE = ("queued", "building", "tracing", "stitching")
 #: One round trip per batch of tiles (BATCH_LUA, atomic): store the results of
 #: the tiles just traced, count them done, and claim the next batch.
 #:
-#: KEYS: 1 render state hash, 2 todo, 3 running, 4 done.
+#: KEYS: 1 render state hash, 2 todo, 3 running, 4 done, 5 the metrics hash (only
+#: with metric arguments).
 #: ARGV: 1 lease prefix, 2 tile prefix, 3 worker name, 4 lease ms, 5 result ttl s,
 #: 6 now (epoch s), 7 tiles of the render, 8 tiles to claim, 9 "1" when the
 #: structure is ready (a queued/building render becomes "tracing"), 10 summed
-#: trace seconds of the results, then 4 per result: index, rect "x0,y0,x1,y1",
-#: rgb bytes, stats JSON.
+#: trace seconds of the results, 11 k, then k metric arguments (field,
+#: increment pairs added to KEYS[5] with the results: ``_tile_metrics``), then
+#: 4 per result: index, rect "x0,y0,x1,y1", rgb bytes, stats JSON.
 #: Returns {tiles done, status, 1 if these results completed the set, claimed
 #: index, ...}; {-1, ""} when the render has expired.  A claimed tile moves
 #: from todo to running and gets this worker's lease (PX lease ms), so a tile is
@@ -57,11 +60,12 @@ LIVE = ("queued", "building", "tracing", "stitching")
 BATCH_LUA = """
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return {-1, ''} end
-local n, added = (#ARGV - 10) / 4, 0
+local k = tonumber(ARGV[11])
+local n, added = (#ARGV - 11 - k) / 4, 0
 if n > 0 then
   local idx, leases = {}, {}
   for r = 0, n - 1 do
-    local b = 11 + 4 * r
+    local b = 12 + k + 4 * r
     local key = ARGV[2] .. ARGV[b]
     redis.call('HSET', key, 'rect', ARGV[b + 1], 'rgb', ARGV[b + 2], 'stats', ARGV[b + 3], 'by', ARGV[3])
     redis.call('EXPIRE', key, ARGV[5])
@@ -74,6 +78,7 @@ if n > 0 then
   redis.call('DEL', unpack(leases))
   redis.call('HINCRBYFLOAT', KEYS[1], 'trace_s', ARGV[10])
   redis.call('HSET', KEYS[1], 'last_progress', ARGV[6])
+  for j = 12, 11 + k, 2 do redis.call('HINCRBYFLOAT', KEYS[5], ARGV[j], ARGV[j + 1]) end
 end
 local done = redis.call('SCARD', KEYS[4])
 if ARGV[9] == '1' and (status == 'queued' or status == 'building') then
@@ -207,8 +212,41 @@ def _transition(redis, state_key: str, new: str, allowed, client=None) -> bool:
 def _fail(redis, spec: dict, reason: str) -> None:
     keys = spec["keys"]
     if _transition(redis, keys["state"], "failed", LIVE):
-        redis.hset(keys["state"], mapping={"error": reason, "finished": time.time()})
+        pipe = redis.pipeline(transaction=True)
+        pipe.hset(keys["state"], mapping={"error": reason, "finished": time.time()})
+        _count(pipe, spec, {"renders:failed": 1})
+        pipe.execute()
     redis.srem(keys["active"], spec["render_id"])
+
+
+# -- metrics: the fields of the service's metrics hash (layout: service/metrics.py) --
+def _count(client, spec: dict, fields: dict) -> None:
+    """Add ``fields`` to the metrics hash on ``client`` (a pipeline, or Redis);
+    nothing for a spec without ``metrics`` (counting is the service's choice)."""
+    if "metrics" in spec:
+        for field, inc in fields.items():
+            client.hincrbyfloat(spec["keys"]["metrics"], field, inc)
+
+
+def _tile_metrics(spec: dict, results: list) -> list:
+    """BATCH_LUA's metric arguments for ``results``: tiles, rays (the stats'
+    ``rays.total``), and their trace seconds' sum and buckets (the spec's bounds)."""
+    if "metrics" not in spec or not results:
+        return []
+    bounds = spec["metrics"]["tile_buckets"]
+    fields = {"tiles": len(results), "rays": sum(int(r[3]["rays"]["total"]) for r in results),
+              "tile_s:sum": sum(r[4] for r in results)}
+    for *_, seconds in results:
+        key = f"tile_s:{bisect.bisect_left(bounds, seconds)}"
+        fields[key] = fields.get(key, 0) + 1
+    return [x for pair in fields.items() for x in pair]
+
+
+def _build_metrics(spec: dict, seconds: float) -> dict:
+    if "metrics" not in spec:
+        return {}
+    return {"builds": 1, "build_s:sum": seconds,
+            f"build_s:{bisect.bisect_left(spec['metrics']['build_buckets'], seconds)}": 1}
 
 
 def job_ttl_s(spec: dict) -> int:
@@ -301,10 +339,13 @@ def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool
     keys = spec["keys"]
     args = [keys["lease"], keys["tile"], name, max(1, int(spec["lease_s"] * 1000)), int(spec["result_ttl_s"]),
             time.time(), int(spec["tiles"]), int(claim), "1" if ready else "0", sum(r[4] for r in results)]
+    counts = _tile_metrics(spec, results)
+    args += [len(counts), *counts]
     for index, rect, rgb, stats, _ in results:
         args += [index, "{},{},{},{}".format(*rect), np.ascontiguousarray(rgb, dtype="<f4").tobytes(),
                  json.dumps(stats)]
-    out = script(keys=[keys["state"], keys["todo"], keys["running"], keys["done"]], args=args)
+    names = [keys["state"], keys["todo"], keys["running"], keys["done"]] + ([keys["metrics"]] if counts else [])
+    out = script(keys=names, args=args)
     for index, *_ in results:
         STATE.leases.release(f"{keys['lease']}{index}")
     claimed = [int(t) for t in out[3:]]
@@ -361,7 +402,8 @@ def trace_tiles(spec_key: str) -> dict:
             on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
             live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
             stopping=STOPPING,  # and so does a warm shutdown (SIGTERM): another worker builds
-            on_store=lambda pipe, seconds: record_owner(redis, spec, seconds, client=pipe),
+            on_store=lambda pipe, seconds: (record_owner(redis, spec, seconds, client=pipe),
+                                            _count(pipe, spec, _build_metrics(spec, seconds))),
         )
         if not built:  # a build recorded its render's cache facts as it stored the structure
             record_owner(redis, spec)
@@ -519,7 +561,8 @@ def stitch(spec_key: str) -> dict:
                 pipe.delete(*(f"{keys['tile']}{i}" for i in range(start, min(n, start + 1000))))
             pipe.srem(keys["active"], rid)
             _end_units(pipe, spec, ["stitch"])
-            pipe.execute()
+            if pipe.execute()[2]:  # this stitch made it done (not a cancel meanwhile, nor a twin stitch)
+                _count(redis, spec, {"renders:done": 1})
     except BaseException as err:
         _end_units_now(redis, spec, ["stitch"])
         if _final_attempt() and not isinstance(err, (KeyboardInterrupt, SystemExit)):
