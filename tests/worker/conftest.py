@@ -75,10 +75,13 @@ def redis_db():
 class Workers:
     """``adagrid worker`` subprocesses on one queue.  Tests call them by short
     names ("w1"); their RQ names (``name(short)``) carry this run's tag, as
-    worker names are global to a Redis server."""
+    worker names are global to a Redis server.  ``url`` is the Redis they
+    work for (``redis`` a client of it); logs go to ``log_dir`` (default
+    $TMPDIR), one file a name, which a restart under that name appends to."""
 
-    def __init__(self, redis, queue: str):
-        self.redis, self.queue = redis, queue
+    def __init__(self, redis, queue: str, url: str = REDIS_URL, log_dir: str | None = None):
+        self.redis, self.queue, self.url = redis, queue, url
+        self.log_dir = log_dir or os.environ.get("TMPDIR", "/tmp")
         self.procs: dict[str, subprocess.Popen] = {}
 
     @staticmethod
@@ -88,10 +91,16 @@ class Workers:
     def start(self, name: str, heartbeat_s: float = HEARTBEAT_S) -> None:
         # One process on one thread each: two test workers share the 2 cores, and
         # the tests' names are the RQ names.
-        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--threads", "1", "--redis", REDIS_URL,
+        cmd = [sys.executable, "-m", "core.cli", "worker", "--processes", "1", "--threads", "1", "--redis", self.url,
                "--queue", self.queue, "--name", self.name(name), "--heartbeat", str(heartbeat_s)]
-        log = open(os.path.join(os.environ.get("TMPDIR", "/tmp"), f"adagrid-test-{name}.log"), "wb")
-        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        with open(self.log_path(name), "ab" if name in self.procs else "wb") as log:  # a restart appends
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+    def log_path(self, name: str) -> str:
+        return os.path.join(self.log_dir, f"adagrid-test-{name}.log")
+
+    def alive(self, name: str) -> bool:
+        return self.procs[name].poll() is None
 
     def wait_ready(self, names) -> None:
         from rq import Queue, Worker
