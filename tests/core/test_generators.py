@@ -13,6 +13,8 @@ import pytest
 from core.errors import AdagridError
 from core.scene import generators as gen
 from core.scene.generators import GENERATORS, generate
+from core.scene.generators._gears import _gear_outline
+from core.scene.generators._sphereflake import _flake_directions
 from core.scene.model import SOURCE_CONE, SOURCE_PATCH, SOURCE_POLYGON, SOURCE_SPHERE, SOURCE_TRIANGLE
 from core.scene.teapot_data import TEAPOT_PATCHES, TEAPOT_VERTICES
 from tests.conftest import spd_path
@@ -69,7 +71,7 @@ def _naive_flake(level):
         if depth == 0:
             return
         rot = _rotation_taking_z_to(direction)
-        for d in gen._flake_directions():
+        for d in _flake_directions():
             child_dir = rot @ d
             rec(centre + radius * (4.0 / 3.0) * child_dir, child_dir, radius / 3.0, depth - 1)
 
@@ -447,7 +449,7 @@ def test_gear_caps_are_triangulated_correctly():
     caps = s.prim_source[: s.n_triangles]
     top = s.tri_vertices[caps == 1]  # source 0 is the floor, 1 the first top cap
     assert len(top) == 142
-    outline = gen._gear_outline(gen.GEAR_TEETH, 0.85, 1.0, 0.0)
+    outline = _gear_outline(gen.GEAR_TEETH, 0.85, 1.0, 0.0)
     # non-convex: some corner turns clockwise
     e = np.roll(outline, -1, axis=0) - outline
     turns = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
