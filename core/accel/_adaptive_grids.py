@@ -5,7 +5,12 @@ core.accel.layout.
 
 Boxes are float64 (6,) / (k, 6): lo x, y, z, hi x, y, z.  No recursion: the
 subvoxel grids of a local grid are made breadth-first from a queue, so their
-ids, and every array, come out in one deterministic order.
+ids, and every array, come out in one deterministic order.  For a crowded
+voxel, ``voxelize_family`` runs the steps below it in turn: the voxel as
+binning saw it (``_binned_voxel``), the primitives that go down
+(``_pick_members``), their box (``_members_box``), the subvoxel grid they
+would get (``_plan_subgrid``), and, within the budgets, its place in the queue
+(``_enqueue``).
 """
 
 from __future__ import annotations
@@ -153,6 +158,113 @@ def _grow2(a, need):
     return out
 
 
+# -- steps of voxelize_family -----------------------------------------------------
+
+
+@njit(**JIT)
+def _count_prims(rows, is_prim):
+    """How many of the item rows (one voxel's) are primitives."""
+    n = 0
+    for r in rows:
+        if is_prim[r]:
+            n += 1
+    return n
+
+
+@njit(**JIT)
+def _binned_voxel(g_box, g_res, c, clip):
+    """clip (6,): voxel c (layout order) of the grid g_box (6,), g_res (3,) as
+    binning saw it: widened by this grid's pad, so a primitive listed there for
+    touching the voxel stays inside."""
+    ix = c % g_res[0]
+    iy = (c // g_res[0]) % g_res[1]
+    iz = c // (g_res[0] * g_res[1])
+    geps = pad_epsilon(g_box)
+    for a, i in ((0, ix), (1, iy), (2, iz)):
+        w = (g_box[3 + a] - g_box[a]) / g_res[a]
+        clip[a] = g_box[a] + i * w - geps
+        clip[3 + a] = (g_box[a] + (i + 1) * w if i + 1 < g_res[a] else g_box[3 + a]) + geps
+
+
+@njit(**JIT)
+def _pick_members(rows, ibox, is_prim, clip, big_item, max_objects, nprim, member, cb):
+    """member[t] for the voxel's item rows: whether rows[t] goes into its
+    subvoxel grid.  Every primitive, or with big_item > 0 only the small ones
+    (box clipped to the voxel clip within big_item times its half area) when
+    more than max_objects of those remain.  Returns how many members; cb (6,)
+    is scratch."""
+    big_lim = big_item * half_area(clip)
+    nsmall = 0
+    for t in range(rows.shape[0]):
+        member[t] = False
+        if is_prim[rows[t]]:
+            _clip_box(ibox[rows[t]], clip, cb)
+            member[t] = not (big_item > 0.0 and half_area(cb) > big_lim)
+            if member[t]:
+                nsmall += 1
+    if nsmall <= max_objects:
+        for t in range(rows.shape[0]):
+            member[t] = is_prim[rows[t]]
+        nsmall = nprim
+    return nsmall
+
+
+@njit(**JIT)
+def _members_box(rows, ibox, member, clip, cb, sbox):
+    """sbox (6,): the bounding box of the members' boxes clipped to the voxel clip."""
+    for a in range(3):
+        sbox[a] = np.inf
+        sbox[3 + a] = -np.inf
+    for t in range(rows.shape[0]):
+        if member[t]:
+            _clip_box(ibox[rows[t]], clip, cb)
+            for a in range(3):
+                sbox[a] = min(sbox[a], cb[a])
+                sbox[3 + a] = max(sbox[3 + a], cb[3 + a])
+
+
+@njit(**JIT)
+def _plan_subgrid(rows, ibox, member, nsmall, sbox, density, cells_left):
+    """The subvoxel grid over a voxel's nsmall members, before the budgets
+    decide whether it is made: (its box sb (6,), padded like every grid box, so
+    it may poke out of the voxel by that pad; voxels per axis sres int64 (3,),
+    Eq. 5 within cells_left, coarsened to MAX_REFS_PER_ITEM references per
+    member; its member rows vrows int64 (nsmall,); its voxel count; its
+    references, 0 for a single voxel)."""
+    sb = pad(sbox)
+    sres = eq5_resolution(sb, nsmall, density, cells_left)
+    vrows = np.empty(nsmall, np.int64)
+    p = 0
+    for t in range(rows.shape[0]):
+        if member[t]:
+            vrows[p] = rows[t]
+            p += 1
+    vbox = ibox[vrows]
+    veps = pad_epsilon(sb)
+    sres[0], sres[1], sres[2] = fit_refs(vbox, sb, sres[0], sres[1], sres[2], veps, MAX_REFS_PER_ITEM * nsmall)
+    sc = sres[0] * sres[1] * sres[2]
+    srefs = count_refs(vbox, sb, sres[0], sres[1], sres[2], veps) if sc > 1 else 0
+    return sb, sres, vrows, sc, srefs
+
+
+@njit(**JIT)
+def _enqueue(qbox, qres, qlev, qstart, qitems, nq, box, res, level, rows):
+    """Append grid nq (box (6,), res int64 (3,), level, the item rows it bins)
+    to the queue of voxelize_family, growing its arrays; returns them."""
+    n = rows.shape[0]
+    qbox = _grow2(qbox, nq + 1)
+    qres = _grow2(qres, nq + 1)
+    qlev = _grow(qlev, nq + 1)
+    qstart = _grow(qstart, nq + 2)
+    qitems = _grow(qitems, qstart[nq] + n)
+    qbox[nq] = box
+    qres[nq] = res
+    qlev[nq] = level
+    qitems[qstart[nq]:qstart[nq] + n] = rows
+    qstart[nq + 1] = qstart[nq] + n
+    return qbox, qres, qlev, qstart, qitems
+
+
 @njit(**JIT)
 def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,
                     density, cell_budget, sub_base, big_item):
@@ -188,13 +300,9 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
     qlev = np.empty(8, np.int64)
     qstart = np.empty(9, np.int64)
     qitems = np.empty(max(k, 8), np.int64)
-    qbox[0] = gbox
-    qres[0] = res
-    qlev[0] = 0
     qstart[0] = 0
-    for i in range(k):
-        qitems[i] = i
-    qstart[1] = k
+    qbox, qres, qlev, qstart, qitems = _enqueue(qbox, qres, qlev, qstart, qitems, 0, gbox, res, 0,
+                                                np.arange(k))
     nq = 1
     used = res[0] * res[1] * res[2]
     counts = np.empty(max(used, 8), np.int64)
@@ -212,12 +320,11 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
         g_box = qbox[qi].copy()
         g_res = qres[qi].copy()
         lev = qlev[qi]
-        s0 = qstart[qi]
-        s1 = qstart[qi + 1]
         nc = g_res[0] * g_res[1] * g_res[2]
         # Bin by the shared padding rule; rows: item rows per voxel, ascending.
-        sel = qitems[s0:s1].copy()
-        cstart, local = _fill_kernel(ibox[sel], icode[sel], tri, sph, cone, g_box, g_res[0], g_res[1], g_res[2], pad_epsilon(g_box))
+        sel = qitems[qstart[qi]:qstart[qi + 1]].copy()
+        cstart, local = _fill_kernel(ibox[sel], icode[sel], tri, sph, cone, g_box, g_res[0], g_res[1], g_res[2],
+                                     pad_epsilon(g_box))
         rows = sel[local]
         if qi == 0:
             ref_used += cstart[nc]  # subvoxel grids count theirs when made
@@ -227,89 +334,37 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
         for c in range(nc):
             a0 = cstart[c]
             a1 = cstart[c + 1]
-            nprim = 0
-            for t in range(a0, a1):
-                if is_prim[rows[t]]:
-                    nprim += 1
-            made = False
+            sub = -1  # the queue entry of the voxel's subvoxel grid, once made
+            nsmall = 0
+            nprim = _count_prims(rows[a0:a1], is_prim)
             if lev < max_levels and nprim > max_objects:
-                ix = c % g_res[0]
-                iy = (c // g_res[0]) % g_res[1]
-                iz = c // (g_res[0] * g_res[1])
-                # The voxel as binning saw it: widened by this grid's pad, so a
-                # primitive listed here for touching the voxel stays inside.
-                geps = pad_epsilon(g_box)
-                for a, i in ((0, ix), (1, iy), (2, iz)):
-                    w = (g_box[3 + a] - g_box[a]) / g_res[a]
-                    clip[a] = g_box[a] + i * w - geps
-                    clip[3 + a] = (g_box[a] + (i + 1) * w if i + 1 < g_res[a] else g_box[3 + a]) + geps
-                # Members of the subvoxel grid: every primitive, or (BIG_ITEM)
-                # only the small ones when more than max_objects of them remain.
-                big_lim = big_item * half_area(clip)
-                nsmall = 0
-                for t in range(a0, a1):
-                    member[t - a0] = False
-                    if is_prim[rows[t]]:
-                        _clip_box(ibox[rows[t]], clip, cb)
-                        member[t - a0] = not (big_item > 0.0 and half_area(cb) > big_lim)
-                        if member[t - a0]:
-                            nsmall += 1
-                if nsmall <= max_objects:
-                    for t in range(a0, a1):
-                        member[t - a0] = is_prim[rows[t]]
-                    nsmall = nprim
-                for a in range(3):
-                    sbox[a] = np.inf
-                    sbox[3 + a] = -np.inf
-                for t in range(a0, a1):
-                    if member[t - a0]:
-                        _clip_box(ibox[rows[t]], clip, cb)
-                        for a in range(3):
-                            sbox[a] = min(sbox[a], cb[a])
-                            sbox[3 + a] = max(sbox[3 + a], cb[3 + a])
-                # Padded like every grid box: it may poke out of the voxel by that pad.
-                sb = pad(sbox)
-                sres = eq5_resolution(sb, nsmall, density, cell_budget - used)
-                vrows = np.empty(nsmall, np.int64)
-                p = 0
-                for t in range(a0, a1):
-                    if member[t - a0]:
-                        vrows[p] = rows[t]
-                        p += 1
-                vbox = ibox[vrows]
-                veps = pad_epsilon(sb)
-                sres[0], sres[1], sres[2] = fit_refs(vbox, sb, sres[0], sres[1], sres[2], veps,
-                                                     MAX_REFS_PER_ITEM * nsmall)
-                sc = sres[0] * sres[1] * sres[2]
-                srefs = count_refs(vbox, sb, sres[0], sres[1], sres[2], veps) if sc > 1 else 0
+                _binned_voxel(g_box, g_res, c, clip)
+                nsmall = _pick_members(rows[a0:a1], ibox, is_prim, clip, big_item, max_objects, nprim, member, cb)
+                _members_box(rows[a0:a1], ibox, member, clip, cb, sbox)
+                sb, sres, vrows, sc, srefs = _plan_subgrid(rows[a0:a1], ibox, member, nsmall, sbox, density,
+                                                           cell_budget - used)
                 if sc > 1 and used + sc <= cell_budget and ref_used + srefs <= ref_budget:
                     ref_used += srefs
-                    made = True
                     used += sc
-                    qbox = _grow2(qbox, nq + 1)
-                    qres = _grow2(qres, nq + 1)
-                    qlev = _grow(qlev, nq + 1)
-                    qstart = _grow(qstart, nq + 2)
-                    qitems = _grow(qitems, qstart[nq] + nsmall)
-                    qbox[nq] = sb
-                    qres[nq] = sres
-                    qlev[nq] = lev + 1
-                    qitems[qstart[nq]:qstart[nq] + nsmall] = vrows
-                    qstart[nq + 1] = qstart[nq] + nsmall
-                    # The voxel keeps its child grids and big primitives, then the subvoxel grid.
-                    counts[ncell + c] = a1 - a0 - nsmall + 1
-                    for t in range(a0, a1):
-                        if not member[t - a0]:
-                            items[nitem] = icode[rows[t]]
-                            nitem += 1
-                    items[nitem] = -(sub_base + nq - 1 + 1)
-                    nitem += 1
+                    qbox, qres, qlev, qstart, qitems = _enqueue(qbox, qres, qlev, qstart, qitems, nq, sb, sres,
+                                                                lev + 1, vrows)
+                    sub = nq
                     nq += 1
-            if not made:
+            if sub < 0:
                 counts[ncell + c] = a1 - a0
                 for t in range(a0, a1):
                     items[nitem] = icode[rows[t]]
                     nitem += 1
+            else:
+                # The voxel keeps its child grids and big primitives, then the subvoxel grid.
+                counts[ncell + c] = a1 - a0 - nsmall + 1
+                for t in range(a0, a1):
+                    if not member[t - a0]:
+                        items[nitem] = icode[rows[t]]
+                        nitem += 1
+                # grid sub_base + sub - 1 (queue entry 0 is the local grid), as -(id + 1)
+                items[nitem] = -(sub_base + sub)
+                nitem += 1
         ncell += nc
         qi += 1
     return qbox[:nq].copy(), qres[:nq].copy(), qlev[:nq].copy(), counts[:ncell].copy(), items[:nitem].copy()

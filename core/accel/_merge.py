@@ -1,10 +1,12 @@
-"""Kernels of the adaptive-grid construction, steps 2 and 4: box merging by
-spatial locality (Eq. 1, 2) and the Goldsmith & Salmon hierarchy with its
-collapse (Eq. 3).
+"""Kernels of the adaptive-grid construction, steps 2-3: box merging by
+spatial locality (Eq. 1, 2), for the start boxes and again with the
+orphanage box; and the box measure every step uses.
 
-Boxes are float64 (k, 6) arrays: lo x, y, z, hi x, y, z.  Every area here is
-the half surface area x1*x2 + (x1 + x2)*x3, so the ratios of Eq. 1-3 are those
-of the paper.  Nothing in this module recurses or allocates per box pair.
+Boxes are float64 (k, 6) arrays: lo x, y, z, hi x, y, z.  Every area of the
+construction is the half surface area x1*x2 + (x1 + x2)*x3 of this module
+(``half_area``), so the ratios of Eq. 1-3 are those of the paper.  Step 4's
+hierarchy is in ``_insertion`` (Goldsmith & Salmon) and ``_collapse``
+(Eq. 3).  Nothing in this module recurses or allocates per box pair.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ def half_area(b):
 
 
 @njit(**JIT)
-def _union_half_area(a, b):
+def union_half_area(a, b):
+    """Half surface area of the union of boxes a, b (6,)."""
     x = max(a[3], b[3]) - min(a[0], b[0])
     y = max(a[4], b[4]) - min(a[1], b[1])
     z = max(a[5], b[5]) - min(a[2], b[2])
@@ -114,7 +117,7 @@ def best_neighbours(order, box, area, count, radius, f, amax, by_density):
         i = order[p]
         for q in range(p + 1, min(k, p + radius + 1)):
             j = order[q]
-            a = _union_half_area(box[i], box[j])
+            a = union_half_area(box[i], box[j])
             s = area[i] + area[j]
             if may_merge(a, area[i], area[j], count[i], count[j], f, amax, by_density):
                 d = a / s
@@ -162,7 +165,7 @@ def merge_pass(best, ratio, box, area, count, f, amax, by_density):
         b = _find(root, best[e])
         if a == b:
             continue
-        u = _union_half_area(box[a], box[b])
+        u = union_half_area(box[a], box[b])
         if may_merge(u, area[a], area[b], count[a], count[b], f, amax, by_density):
             if b < a:
                 a, b = b, a
@@ -207,185 +210,3 @@ def box_union_by_label(label, prim_box, k):
             out[j, a] = min(out[j, a], prim_box[i, a])
             out[j, 3 + a] = max(out[j, 3 + a], prim_box[i, 3 + a])
     return out
-
-
-# -- step 4: Goldsmith & Salmon insertion --------------------------------------
-
-@njit(**JIT)
-def goldsmith_salmon(cbox, order, root_box):
-    """Insert the boxes cbox (K, 6) in ``order`` (decreasing area) into a tree
-    under a root of box root_box, each where Goldsmith & Salmon's cost (area of
-    a node times its children, summed) grows least:
-
-    - as a new child of node N: + A(N);
-    - paired with a leaf child C under a new inner node: + 2 A(C u O);
-    - inside an inner child C: + (A(C u O) - A(C)) * children(C) + A(C u O),
-      the enlargement charged to C's children plus the least it costs there.
-
-    Returns (n, box (2K+1, 6), parent, first_child, next_sibling, leaf) with
-    node 0 the root; leaf[v] is the cbox row of a leaf node, -1 for inner nodes.
-    """
-    kk = order.shape[0]
-    cap = 2 * kk + 1
-    nbox = np.empty((cap, 6))
-    parent = np.full(cap, -1, np.int64)
-    first = np.full(cap, -1, np.int64)
-    nxt = np.full(cap, -1, np.int64)
-    nch = np.zeros(cap, np.int64)
-    leaf = np.full(cap, -1, np.int64)
-    nbox[0] = root_box
-    n = 1
-    for idx in order:
-        b = cbox[idx]
-        node = 0
-        while True:
-            for c in range(3):
-                nbox[node, c] = min(nbox[node, c], b[c])
-                nbox[node, 3 + c] = max(nbox[node, 3 + c], b[3 + c])
-            best_cost = half_area(nbox[node])
-            best_child = -1
-            best_prev = -1
-            prev = -1
-            ch = first[node]
-            while ch >= 0:
-                au = _union_half_area(nbox[ch], b)
-                if leaf[ch] >= 0:
-                    cost = 2.0 * au
-                else:
-                    cost = (au - half_area(nbox[ch])) * nch[ch] + au
-                if cost < best_cost:
-                    best_cost = cost
-                    best_child = ch
-                    best_prev = prev
-                prev = ch
-                ch = nxt[ch]
-            if best_child < 0:
-                # Add as a new child of node.
-                v = n
-                n += 1
-                nbox[v] = b
-                leaf[v] = idx
-                parent[v] = node
-                nxt[v] = first[node]
-                first[node] = v
-                nch[node] += 1
-                break
-            if leaf[best_child] >= 0:
-                # Pair with the leaf under a new inner node in its place.
-                p = n
-                v = n + 1
-                n += 2
-                for c in range(3):
-                    nbox[p, c] = min(nbox[best_child, c], b[c])
-                    nbox[p, 3 + c] = max(nbox[best_child, 3 + c], b[3 + c])
-                parent[p] = node
-                nxt[p] = nxt[best_child]
-                if best_prev < 0:
-                    first[node] = p
-                else:
-                    nxt[best_prev] = p
-                nbox[v] = b
-                leaf[v] = idx
-                parent[v] = p
-                parent[best_child] = p
-                first[p] = v
-                nxt[v] = best_child
-                nxt[best_child] = -1
-                nch[p] = 2
-                break
-            node = best_child
-    return n, nbox, parent, first, nxt, leaf
-
-
-@njit(**JIT)
-def collapse(n, nbox, first, nxt, leaf, ccount, m):
-    """Turn the Goldsmith & Salmon tree into the grid hierarchy (Eq. 3):
-    walking down from the root, a child whose area exceeds m times its
-    parent's (not sufficiently smaller) is merged into the parent: a leaf's
-    primitives become the parent's, an inner node's children are examined
-    against the parent in its place.  Then, bottom-up, a grid holding at most
-    one item (primitive or child grid) is underpopulated and merged into its
-    parent.
-
-    ccount int64 (K,): primitives of each leaf box.
-    Returns (gparent int64 (n,), -1 for the root, -2 for nodes that are no
-    grid; owner int64 (K,): the node whose grid lists each leaf box's
-    primitives; order int64 (g,): the grids, breadth-first from the root).
-    """
-    kk = ccount.shape[0]
-    owner = np.full(kk, -1, np.int64)
-    gparent = np.full(n, -2, np.int64)
-    gparent[0] = -1
-    queue = np.empty(n, np.int64)
-    queue[0] = 0
-    qn = 1
-    work = np.empty(n, np.int64)
-    qi = 0
-    while qi < qn:
-        g = queue[qi]
-        qi += 1
-        if leaf[g] >= 0:
-            owner[leaf[g]] = g
-        lim = m * half_area(nbox[g])
-        wn = 0
-        ch = first[g]
-        while ch >= 0:
-            work[wn] = ch
-            wn += 1
-            ch = nxt[ch]
-        while wn > 0:
-            wn -= 1
-            c = work[wn]
-            if half_area(nbox[c]) > lim:
-                if leaf[c] >= 0:
-                    owner[leaf[c]] = g
-                else:
-                    ch = first[c]
-                    while ch >= 0:
-                        work[wn] = ch
-                        wn += 1
-                        ch = nxt[ch]
-            else:
-                gparent[c] = g
-                queue[qn] = c
-                qn += 1
-    # Underpopulated grids, children before parents (reverse breadth-first).
-    items = np.zeros(n, np.int64)
-    for j in range(kk):
-        if owner[j] >= 0:
-            items[owner[j]] += ccount[j]
-    for i in range(1, qn):
-        items[gparent[queue[i]]] += 1
-    alias = np.arange(n)
-    for i in range(qn - 1, 0, -1):
-        g = queue[i]
-        if items[g] <= 1:
-            p = gparent[g]
-            items[p] += items[g] - 1
-            alias[g] = p
-            gparent[g] = -2
-    # Resolve the merged grids to the grid that took their content.
-    for i in range(qn):
-        g = queue[i]
-        a = g
-        while alias[a] != a:
-            a = alias[a]
-        alias[g] = a
-    for j in range(kk):
-        if owner[j] >= 0:
-            owner[j] = alias[owner[j]]
-    ng = 0
-    for i in range(qn):
-        g = queue[i]
-        if gparent[g] != -2:
-            if gparent[g] >= 0:
-                gparent[g] = alias[gparent[g]]
-            ng += 1
-    out = np.empty(ng, np.int64)
-    ng = 0
-    for i in range(qn):
-        g = queue[i]
-        if gparent[g] != -2:
-            out[ng] = g
-            ng += 1
-    return gparent, owner, out

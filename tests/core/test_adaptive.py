@@ -12,7 +12,8 @@ from core.accel import _merge
 from core.accel._adaptive_grids import eq5_resolution
 from core.accel._grid_build import grid_resolution, no_shapes
 from core.accel.accel_stats import grid_parents, structure_stats
-from core.accel.adaptive import StructureError, check_structure, merge_boxes
+from core.accel.adaptive import merge_boxes
+from core.accel.adaptive_invariants import StructureError, check_structure
 from core.accel.query import intersect_prims
 from core.accel.structure import build_accel
 from core.errors import AdagridError

@@ -9,7 +9,7 @@ import pytest
 
 from core.accel._grid_build import MAX_CELLS, MAX_REFS_PER_ITEM
 from core.accel._adaptive_grids import FAMILY_REFS_PER_ITEM
-from core.accel.adaptive import check_structure
+from core.accel.adaptive_invariants import check_structure
 from core.accel.bvh import check_bvh
 from core.accel.layout import KIND_GRID
 from core.accel.query import intersect_prims, occluded
