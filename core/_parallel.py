@@ -18,11 +18,17 @@ other its background.  Dealt round-robin in small chunks, neighbouring chunks
 within about one chunk of the others.  Each worker allocates its traversal
 scratch once.  No result depends on the schedule: every item is computed
 alone, and counts are integers summed over workers.
+
+The Python side asks ``schedule(n, width)`` for the chunk size and the zeroed
+per-worker counts array every kernel takes; the kernels read the worker count
+from that array's rows, and a single row runs the serial worker alone (no
+parallel launch).
 """
 
 from __future__ import annotations
 
 import numba
+import numpy as np
 
 #: Fewest items per chunk: below this a chunk's loop set-up starts to show.
 MIN_CHUNK = 32
@@ -42,3 +48,12 @@ def split(n: int, threads: int | None = None) -> tuple[int, int]:
         return MIN_CHUNK, 0
     chunk = min(MAX_CHUNK, max(MIN_CHUNK, -(-n // (CHUNKS_PER_WORKER * max(1, threads)))))
     return chunk, max(1, min(threads, -(-n // chunk)))
+
+
+def schedule(n: int, width: int, *, serial_below: int = 0) -> tuple[int, np.ndarray]:
+    """``(chunk, counts)`` for a batch of ``n`` items: ``split``'s chunk over
+    numba's current thread count (one thread when ``n < serial_below``), and
+    the zeroed int64 (workers, width) array of per-worker counts that the
+    kernels fill and the caller sums over axis 0."""
+    chunk, workers = split(n, 1 if n < serial_below else None)
+    return chunk, np.zeros((workers, width), np.int64)

@@ -8,14 +8,14 @@ Two in-process services (no Redis: the embedded executor, ``Settings.threads``
 in each, every pair renders the scene's own 512 x 512 view (64-pixel tiles,
 ``center`` and ``corners``) on both, alternating ``core.bench.parallel``'s
 BEST_OF times, and takes each side's fastest render (``timings.total_s``:
-request to stitched PNG).  The table gives the median of t(1) / t(N) over the
-pairs (core.bench.parallel.markdown).
+request to stitched PNG; core.bench.timing.best_of_alternating).  The table
+gives the median of t(1) / t(N) over the pairs (core.bench.parallel.markdown).
+It lives beside the service because it runs one (core may not import service).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     from fastapi.testclient import TestClient
 
     from core.bench.parallel import BEST_OF, SAMPLINGS, _row, markdown
+    from core.bench.timing import best_of_alternating
     from service.main import create_app
     from service.settings import Settings
 
@@ -65,13 +66,8 @@ def main(argv=None) -> int:
                 body = {"sampling": sampling, "tile_size": args.tile}
                 for n, c in clients.items():
                     _render(c, sids[n], body)  # build the structure, compile the kernels
-                pairs = []
-                for _ in range(args.repeats):
-                    took = {n: math.inf for n in clients}
-                    for _ in range(BEST_OF):
-                        for n, c in clients.items():
-                            took[n] = min(took[n], _render(c, sids[n], body))
-                    pairs.append((took[1], took[args.threads]))
+                runs = {n: (lambda c=c, sid=sids[n]: _render(c, sid, body)) for n, c in clients.items()}
+                pairs = [(took[1], took[args.threads]) for took in best_of_alternating(runs, args.repeats, BEST_OF)]
                 rows.append(_row(f"embedded service {name} {sampling}, {args.tile}px tiles", pairs, args.threads))
                 print(f"  {name} {sampling}: done", file=sys.stderr, flush=True)
     finally:

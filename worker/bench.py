@@ -59,6 +59,7 @@ def _bare_tracer(path: Path, args):
     no queue, and returns the summed seconds (the kernels warm, the structure
     built once; the same view, options and accel as the service's render)."""
     from core.accel.structure import DEFAULT_KIND, build_accel
+    from core.bench.timing import seconds
     from core.render.tiles import num_threads, render_tile, tile_rects, warm_up
     from core.scene.io import load_scene
 
@@ -70,13 +71,8 @@ def _bare_tracer(path: Path, args):
     rects = tile_rects(args.size, args.size, args.tile)
 
     def trace() -> float:
-        total = 0.0
         with num_threads(1):  # as the measured worker (--threads 1)
-            for rect in rects:
-                t0 = time.perf_counter()
-                render_tile(scene, structure, camera, *rect)
-                total += time.perf_counter() - t0
-        return total
+            return sum(seconds(lambda: render_tile(scene, structure, camera, *rect))[0] for rect in rects)
 
     return trace
 

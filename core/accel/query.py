@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit, prange
 
 from core._jit import INLINE, JIT, KERNEL, PJIT
-from core._parallel import split
+from core._parallel import schedule
 from core.accel._traverse import any_hit, closest_hit, new_scratch
 from core.accel.layout import NSTATS, Accel, geometry_of
 from core.errors import AdagridError
@@ -153,15 +153,21 @@ def _first_bad_ray(o, d):
     return -1, 0
 
 
-def _accel_of(scene, structure) -> Accel:
-    if isinstance(structure, Accel):
-        return structure
+def accel_of(scene, structure, caller: str = "intersect") -> Accel:
+    """The Accel tuple of ``structure``, the Structure that
+    ``build_accel(scene, kind)`` returned, checked against ``scene`` (its
+    primitive count and content hash): the one rule of every query and
+    render entry point.  A bare Accel is refused, as it cannot be checked.
+    ``caller`` starts the error message."""
     accel = getattr(structure, "accel", None)
     if not isinstance(accel, Accel):
-        raise AdagridError("intersect: pass the Structure from build_accel(scene, kind) (or its .accel)")
+        got = "its .accel alone, which cannot be checked against the scene" if isinstance(structure, Accel) \
+            else f"a {type(structure).__name__}"
+        raise AdagridError(f"{caller}: pass the Structure that core.build_accel(scene, kind) returned, not {got}")
     if structure.n_prims != scene.n_prims or structure.scene_hash != scene.content_hash():
         raise AdagridError(
-            "intersect: this structure was built for another scene; build it for this one with build_accel(scene, kind)"
+            f"{caller}: the structure was built for another scene; build it for this one with "
+            "core.build_accel(scene, kind)"
         )
     return accel
 
@@ -213,17 +219,16 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     arrays, a hit counts in the open interval (tmin, tmax).  Returns
     ``(t float64 (n,), prim int64 (n,))``, (inf, -1) on a miss.  ``counters``:
     an optional int64 (NSTATS,) array the STAT_* counts are added to."""
-    accel = _accel_of(scene, structure)
+    accel = accel_of(scene, structure)
     _check_counters(counters)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
     n = len(o)
     out_t = np.empty(n)
     out_p = np.empty(n, np.int64)
-    chunk, workers = split(n)
-    worker_counters = np.zeros((workers, NSTATS), np.int64)
+    chunk, worker_counters = schedule(n, NSTATS)
     if n:
-        if workers == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
+        if len(worker_counters) == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
             _closest_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1,
                             out_t, out_p, worker_counters[0])
         else:
@@ -247,16 +252,15 @@ def intersect(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, c
 def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
     """Shadow query: bool (n,), True where anything is hit in (tmin, tmax).
     Arguments as ``intersect_prims``."""
-    accel = _accel_of(scene, structure)
+    accel = accel_of(scene, structure, "occluded")
     _check_counters(counters)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
     n = len(o)
     out = np.zeros(n, np.bool_)
-    chunk, workers = split(n)
-    worker_counters = np.zeros((workers, NSTATS), np.int64)
+    chunk, worker_counters = schedule(n, NSTATS)
     if n:
-        if workers == 1:
+        if len(worker_counters) == 1:
             _any_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1, out,
                         worker_counters[0])
         else:

@@ -88,6 +88,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
     from core.bench.plots import make_plots, plots_status
     from core.bench.primary import load_bench_scene, machine
     from core.bench.progress import Progress
+    from core.bench.timing import compile_seconds
     from core.render.tiles import num_threads
 
     cfg = settings(args)
@@ -106,7 +107,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
         plots_ok, plots_msg = plots_status()
         if not plots_ok and not args.no_plots:
             say(f"plots: skipped: {plots_msg}")
-        compile_s = compare.compile_seconds()
+        compile_s = compile_seconds()
         say("compile / cache load (excluded): " + ", ".join(f"{k} {v:.2f} s" for k, v in compile_s.items()))
 
         loaded = {}

@@ -14,18 +14,17 @@ Every structure (``COMPARATORS``; the tuned adaptive settings from a small
 sweep, ``sweep_tuned``) is built ``repeats`` times and traces the primary
 and shadow rays ``repeats`` times, in rounds that trace every structure once
 (``measure_structures``); each figure is the median with min and max.  The whole Whitted render (SPD shading, depth 5) of a ``render_size``
-image is timed the same way.  Kernel compile time is measured apart, first
-(``compile_seconds``), and never enters a figure.  Exactness: a sample of
-the primary and shadow rays is traced by brute force and every structure
-must give the same (t, primitive) and the same occlusion, bit for bit; the
-count of rays that differ is in the table (it must be 0).
+image is timed the same way (core.bench.timing).  Kernel compile time is
+measured apart, first (``core.bench.timing.compile_seconds``), and never
+enters a figure.  Exactness: a sample of the primary and shadow rays is
+traced by brute force and every structure must give the same (t,
+primitive) and the same occlusion, bit for bit; the count of rays that
+differ is in the table (it must be 0).
 """
 
 from __future__ import annotations
 
 import math
-import statistics
-import time
 
 import numpy as np
 
@@ -33,9 +32,10 @@ from core.accel.layout import NSTATS, STAT_STEPS, STAT_TESTS_CONE, STAT_TESTS_SP
 from core.accel.query import intersect_prims, occluded
 from core.accel.structure import build_accel
 from core.bench.embree import embree_row, embree_status, is_triangle_scene, rate
+from core.bench.timing import seconds, summary, timed
 from core.render.camera import eye_rays
 from core.render.options import RenderOptions
-from core.render.tiles import render_image, scene_camera, warm_up
+from core.render.tiles import render_image, scene_camera
 
 #: Structure label of the baseline of the ``vs_regular`` ratio.
 BASELINE = "regular_cubic"
@@ -63,40 +63,6 @@ def comparators(tuned: dict | None = None) -> tuple:
         ("adaptive_tuned", "adaptive", dict(tuned or TUNED)),
         ("bvh", "bvh", {}),
     )
-
-
-def _summary(times: list) -> dict:
-    return {"median": statistics.median(times), "min": min(times), "max": max(times)}
-
-
-def timed(fn, repeats: int):
-    """Run ``fn`` ``repeats`` times (at least once); returns ({"median",
-    "min", "max"} seconds, the last result)."""
-    times, out = [], None
-    for _ in range(max(1, int(repeats))):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return _summary(times), out
-
-
-def compile_seconds(kinds=("brute", "regular", "adaptive", "bvh")) -> dict:
-    """kind -> seconds to compile (or load from numba's cache) its builder,
-    the render kernel and the query kernels, on a tiny scene; run before any
-    timing so that no figure includes compilation."""
-    from core.scene.generators import generate
-
-    out = {}
-    tiny = generate("tetra", 2)
-    o, d, tmin = eye_rays(scene_camera(tiny).with_size(4, 4))
-    for kind in kinds:
-        t0 = time.perf_counter()
-        warm_up(kind)
-        s = build_accel(tiny, kind)
-        intersect_prims(tiny, s, o, d, tmin)
-        occluded(tiny, s, o, d, tmin, 1.0)
-        out[kind] = time.perf_counter() - t0
-    return out
 
 
 # -- rays ---------------------------------------------------------------------------
@@ -192,15 +158,13 @@ def measure_structures(scene, comps, rays: dict, *, repeats: int, render_camera=
     for _ in range(max(1, int(repeats))):
         for (_, calls), rec in zip(prepared, runs):
             for key, fn in calls.items():
-                t0 = time.perf_counter()
-                fn()
-                rec[key].append(time.perf_counter() - t0)
+                rec[key].append(seconds(fn)[0])
     rows = []
     for (row, _), rec in zip(prepared, runs):
-        row["primary_mrays_s"] = rate(row["primary_rays"], _summary(rec["primary"]))
-        row["shadow_mrays_s"] = rate(row["shadow_rays"], _summary(rec["shadow"])) if row["shadow_rays"] else None
+        row["primary_mrays_s"] = rate(row["primary_rays"], summary(rec["primary"]))
+        row["shadow_mrays_s"] = rate(row["shadow_rays"], summary(rec["shadow"])) if row["shadow_rays"] else None
         if "render" in rec:
-            row["render_s"] = _summary(rec["render"])
+            row["render_s"] = summary(rec["render"])
         rows.append(row)
     return rows
 

@@ -22,10 +22,11 @@ within 1e-4, to show the size of the rest).
 from __future__ import annotations
 
 import os
-import time
 from contextlib import contextmanager
 
 import numpy as np
+
+from core.bench.timing import seconds
 
 REL_TOL = 1e-6  #: relative tolerance on t of the agreement figure (issue 6)
 LOOSE_TOL = 1e-4  #: a second, looser tolerance, reported beside it
@@ -88,15 +89,17 @@ class EmbreeTracer:
         from embreex import mesh_construction, rtcore, rtcore_scene
 
         tri = np.ascontiguousarray(scene.tri_vertices, dtype=np.float32)
-        with one_cpu():
-            t0 = time.perf_counter()
+
+        def build():
             self._device = rtcore.EmbreeDevice()
             self._scene = rtcore_scene.EmbreeScene(self._device)
             self._mesh = mesh_construction.TriangleMesh(self._scene, tri)
             # embreex commits on the first query: make that part of the build.
             probe = np.zeros((1, 3), np.float32)
             self._scene.run(probe, probe + np.float32(1.0), query="DISTANCE")
-            self.build_s = time.perf_counter() - t0
+
+        with one_cpu():
+            self.build_s = seconds(build)[0]
 
     def intersect(self, o, d):
         out = self._scene.run(o, d, output=1)

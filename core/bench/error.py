@@ -1,8 +1,8 @@
 """Error against run time: image metrics, error-vs-time sweeps of the
 approximate renders, and the check that the exact structures are exact.
 
-- ``image_error(img, ref)``: RMSE, max abs error, PSNR and the fraction of
-  pixels off by more than 1/255, in linear RGB clamped to [0, 1].
+- ``image_error`` (core.render.error): RMSE, max abs error, PSNR and the
+  fraction of pixels off by more than 1/255, the measure of every point.
 - ``error_curve(scene, structure, camera, methods)``: one point per setting
   of each approximation (samples per pixel, adaptive area sampling over
   thresholds and lattice spacings), each with its run time (median of
@@ -29,15 +29,14 @@ adaptive-sampling target table (rays against ``corners`` at PSNR >= 40 dB).
 
 from __future__ import annotations
 
-import math
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
 
 from core._json import dumps
+from core.bench.timing import seconds, timed
 from core.errors import AdagridError
+from core.render.error import image_error
 
 SAMPLES = (1, 2, 4, 8, 16)  #: samples per pixel swept (1 = ``corners``: 4 corner rays shared, ~1 per pixel)
 THRESHOLDS = (0.005, 0.01, 0.02, 0.05, 0.1)  #: adaptive colour thresholds swept (linear RGB)
@@ -47,62 +46,6 @@ METHODS = ("samples", "adaptive")
 REFERENCES = ("spp", "corners")
 TARGET_PSNR_DB = 40.0  #: issue 6: adaptive sampling's quality bar against ``corners``
 EXACT_KINDS = ("regular", "adaptive", "bvh")  #: structures that must equal brute force
-
-
-# --- metrics ------------------------------------------------------------------
-
-
-def _image(a, what: str) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise AdagridError(f"image_error: {what} must be an (H, W, 3) RGB image, got shape {a.shape}")
-    return np.clip(np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-
-
-def image_error(img, ref) -> dict:
-    """Error of ``img`` against ``ref``, both (H, W, 3) linear RGB (any float
-    dtype), clamped to [0, 1] first (NaN as 0) as the PNG writer does.
-
-    Returns ``{"rmse", "max_abs", "psnr_db", "frac_over_1_255"}``: root mean
-    square and largest absolute difference over all pixels and channels,
-    ``10 log10(1 / mse)`` (peak 1; inf for identical images), and the
-    fraction of pixels with some channel off by more than 1/255."""
-    a, b = _image(img, "the image"), _image(ref, "the reference")
-    if a.shape != b.shape:
-        raise AdagridError(
-            f"image_error: the image is {a.shape[1]}x{a.shape[0]} but the reference {b.shape[1]}x{b.shape[0]}; "
-            "render the reference at the same size and view"
-        )
-    d = np.abs(a - b)
-    mse = float(np.mean(d * d))
-    return {
-        "rmse": math.sqrt(mse),
-        "max_abs": float(d.max()) if d.size else 0.0,
-        "psnr_db": 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf,
-        "frac_over_1_255": float(np.mean(d.max(axis=2) > 1.0 / 255.0)) if d.size else 0.0,
-    }
-
-
-def load_reference(path) -> np.ndarray:
-    """A reference image: ``.npy`` float (H, W, 3) linear RGB, or an 8-bit
-    PNG (values / 255, no gamma, as core.render.image writes them).  Returns
-    float64 (H, W, 3)."""
-    path = Path(path)
-    if not path.exists():
-        raise AdagridError(f"reference image {path} does not exist; give a .png or .npy render of the same view")
-    if path.suffix.lower() == ".npy":
-        a = np.load(path, allow_pickle=False)
-    elif path.suffix.lower() == ".png":
-        from PIL import Image
-
-        with Image.open(path) as im:
-            a = np.asarray(im.convert("RGB"), dtype=np.float64) / 255.0
-    else:
-        raise AdagridError(f"reference image {path}: give a .png or .npy file")
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise AdagridError(f"reference image {path} has shape {a.shape}; it must be an (H, W, 3) RGB image")
-    return a
 
 
 # --- timed renders --------------------------------------------------------------
@@ -116,14 +59,15 @@ def warm_sampling(kind: str = "brute") -> float:
     from core.render.tiles import render_tile, warm_up
     from core.scene.model import Camera, Scene
 
-    t0 = time.perf_counter()
-    warm_up(kind)
-    scene = Scene.from_arrays(spheres=[[0, 0, 0, 0.5], [0.6, 0, 0, 0.3]], lights=[[3, 3, 3, 1, 1, 1]])
-    cam = Camera(eye=(0, -4, 0), at=(0, 0, 0), up=(0, 0, 1), angle=30, hither=0.01, width=8, height=8)
-    structure = build_accel(scene, kind)
-    render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="adaptive", threshold=0.5, spacing=4))
-    render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="corners", samples=2))
-    return time.perf_counter() - t0
+    def warm():
+        warm_up(kind)
+        scene = Scene.from_arrays(spheres=[[0, 0, 0, 0.5], [0.6, 0, 0, 0.3]], lights=[[3, 3, 3, 1, 1, 1]])
+        cam = Camera(eye=(0, -4, 0), at=(0, 0, 0), up=(0, 0, 1), angle=30, hither=0.01, width=8, height=8)
+        structure = build_accel(scene, kind)
+        render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="adaptive", threshold=0.5, spacing=4))
+        render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="corners", samples=2))
+
+    return seconds(warm)[0]
 
 
 def timed_render(scene, structure, camera, options, *, repeats: int = 3, tile: int = 64, threads=None):
@@ -133,13 +77,13 @@ def timed_render(scene, structure, camera, options, *, repeats: int = 3, tile: i
 
     if repeats < 1:
         raise AdagridError(f"repeats={repeats}: give at least 1 timed run")
-    rgb, stats = render_image(scene, structure, camera, options, tile=tile, threads=threads)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        rgb, stats = render_image(scene, structure, camera, options, tile=tile, threads=threads)
-        times.append(time.perf_counter() - t0)
-    return rgb, stats, {"seconds": statistics.median(times), "seconds_min": min(times), "seconds_max": max(times)}
+
+    def render():
+        return render_image(scene, structure, camera, options, tile=tile, threads=threads)
+
+    render()
+    took, (rgb, stats) = timed(render, repeats)
+    return rgb, stats, {"seconds": took["median"], "seconds_min": took["min"], "seconds_max": took["max"]}
 
 
 def _point(method, label, options, rgb, stats, timing, refs, pixels):

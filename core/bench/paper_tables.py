@@ -25,9 +25,9 @@
   teapot from about 1k to 1M primitives, with the fitted exponent of
   time ~ n^k (O(n log n) gives k a little above 1).
 
-Every time is the median of ``repeats`` runs after an untimed warm-up that
-compiles the kernels (or loads them from numba's cache), so compile time is
-excluded.  Ratios compare runs of the same process on the same machine.
+Every time is the median of ``repeats`` runs (core.bench.timing.median_time)
+after an untimed warm-up that compiles the kernels (or loads them from
+numba's cache), so compile time is excluded.  Ratios compare runs of the same process on the same machine.
 """
 
 from __future__ import annotations
@@ -35,15 +35,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from core.accel.accel_stats import structure_stats
 from core.accel.structure import build_accel
+from core.bench.timing import median_time
 from core.render.options import RenderOptions
 from core.render.tiles import render_image, scene_camera, warm_up
 from core.scene.generators import generate
@@ -66,16 +65,6 @@ def load(spd: str | None, gen: str, size):
 
         return load_scene(SPD_DIR / spd)
     return generate(gen, size)
-
-
-def median_time(fn, repeats: int):
-    """(median seconds, last result) of ``repeats`` calls of fn()."""
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
 
 
 def trace(scene, structure, size: int, repeats: int):

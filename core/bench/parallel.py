@@ -23,7 +23,6 @@ import json
 import math
 import statistics
 import sys
-import time
 from pathlib import Path
 
 SAMPLINGS = ("center", "corners")
@@ -35,19 +34,17 @@ BEST_OF = 3
 
 def paired_speedups(run, threads: int, repeats: int) -> list[tuple[float, float]]:
     """(t(1), t(threads)) of ``run()`` for ``repeats`` pairs (module doc)."""
+    from core.bench.timing import best_of_alternating, seconds
     from core.render.tiles import num_threads
 
-    ratios = []
-    for _ in range(repeats):
-        took = {1: math.inf, threads: math.inf}
-        for _ in range(BEST_OF):
-            for n in (1, threads):
-                with num_threads(n):
-                    t0 = time.perf_counter()
-                    run()
-                    took[n] = min(took[n], time.perf_counter() - t0)
-        ratios.append((took[1], took[threads]))
-    return ratios
+    def on(n):
+        def once():
+            with num_threads(n):
+                return seconds(run)[0]
+        return once
+
+    rounds = best_of_alternating({n: on(n) for n in (1, threads)}, repeats, BEST_OF)
+    return [(took[1], took[threads]) for took in rounds]
 
 
 def _row(what: str, pairs: list[tuple[float, float]], threads: int) -> dict:

@@ -14,28 +14,28 @@ driver:
 - ``render``: the whole Whitted render (``render_image``, SPD shading, depth
   5, every ray counted); seconds and Mrays/s over all rays.
 
-Every figure is the median of ``repeats`` timed runs, after one untimed
-warm-up run that compiles the kernels (or loads them from numba's cache); the
-compile time is reported apart.  Brute force tests every primitive for every
-ray, so for it ``primary`` traces a fixed subset of the eye rays and
-``render`` runs at a reduced resolution (the row says which).
+Every figure is the median of ``repeats`` timed runs (core.bench.timing),
+after one untimed warm-up run that compiles the kernels (or loads them from
+numba's cache); the compile time is reported apart.  Brute force tests
+every primitive for every ray, so for it ``primary`` traces a fixed subset
+of the eye rays and ``render`` runs at a reduced resolution (the row says
+which).
 """
 
 from __future__ import annotations
 
 import os
 import platform
-import statistics
-import time
 from pathlib import Path
 
 import numba
 import numpy as np
 
 from core.accel.query import intersect_prims
+from core.bench.timing import median_time, seconds
 from core.render.camera import eye_rays
 from core.render.options import RenderOptions
-from core.render.tiles import render_image, scene_camera, warm_up
+from core.render.tiles import render_image, scene_camera
 
 SPD_SCENES = ("balls", "teapot", "tetra")
 #: generator used when ../shared/spd is absent: SPD file name -> core.scene.generators name
@@ -85,15 +85,6 @@ def machine() -> dict:
     }
 
 
-def _median_time(fn, repeats: int) -> tuple[float, object]:
-    times, result = [], None
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
-
-
 def measure_primary(scene, structure, camera, repeats: int) -> dict:
     o, d, tmin = eye_rays(camera, "center")
     note = ""
@@ -106,7 +97,7 @@ def measure_primary(scene, structure, camera, repeats: int) -> dict:
         return intersect_prims(scene, structure, o, d, tmin)
 
     run()  # warm
-    secs, (_, p) = _median_time(run, repeats)
+    secs, (_, p) = median_time(run, repeats)
     return {"rays": len(o), "seconds": secs, "mrays_s": len(o) / secs / 1e6,
             "hit_fraction": float(np.mean(p >= 0)), "note": note}
 
@@ -121,19 +112,13 @@ def measure_render(scene, structure, camera, repeats: int) -> dict:
     def run():
         return render_image(scene, structure, camera, options)
 
-    secs, (_, stats) = _median_time(run, repeats)
+    secs, (_, stats) = median_time(run, repeats)
     rays = stats["rays"]["total"]
     return {"rays": rays, "seconds": secs, "mrays_s": rays / secs / 1e6,
             "N_IT": stats["per_ray"]["N_IT"], "N_TS": stats["per_ray"]["N_TS"], "note": note}
 
 
 MEASURES = {"primary": measure_primary, "render": measure_render}
-
-
-def compile_seconds(kind: str) -> float:
-    """Seconds to compile (or load from cache) the render and query kernels
-    and ``kind``'s builder, measured on a tiny scene."""
-    return warm_up(kind)
 
 
 def run_bench(scenes=SPD_SCENES, kinds=("brute", "regular"), *, quick: bool = False,
@@ -154,15 +139,13 @@ def run_bench(scenes=SPD_SCENES, kinds=("brute", "regular"), *, quick: bool = Fa
         if quick:
             camera = camera.with_size(128, 128)
         for kind in kinds:
-            t0 = time.perf_counter()
             try:
-                structure = build_accel(scene, kind)
+                build_s, structure = seconds(lambda: build_accel(scene, kind))
             except (ImportError, ValueError) as err:
                 row = {"scene": name, "kind": kind, "skipped": f"{type(err).__name__}: {err}"}
                 rows.append(row)
                 report(row)
                 continue
-            build_s = time.perf_counter() - t0
             for m in measures:
                 row = {"scene": name, "source": source, "kind": kind, "measure": m,
                        "n_prims": scene.n_prims, "width": camera.width, "height": camera.height,

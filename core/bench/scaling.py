@@ -18,8 +18,9 @@ import numpy as np
 
 from core.accel.query import intersect_prims
 from core.accel.structure import build_accel
-from core.bench.compare import PAPER, primary_rays, timed
+from core.bench.compare import PAPER, primary_rays
 from core.bench.embree import rate
+from core.bench.timing import timed
 from core.render.tiles import scene_camera
 
 #: family -> (generator name, sizes of the full run, sizes of --quick)

@@ -25,9 +25,7 @@ Run: ``python -m core.bench.stress [--case C ...] [--structure S ...]
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import time
 from typing import NamedTuple
 
 import numpy as np
@@ -36,6 +34,7 @@ from core.accel._prims import hit_prim
 from core.accel.layout import KIND_BVH, KIND_GRID, NSTATS, STAT_GRID_ENTRIES, STAT_STEPS, geometry_of
 from core.accel.query import intersect_prims
 from core.accel.structure import build_accel
+from core.bench.timing import run_times
 from core.scene.stress_scenes import STRESS_SCENES
 
 #: Relative tolerance on t of the mismatch rule (issue 3).
@@ -331,13 +330,9 @@ def run_stress(cases=None, structures=None, *, rays: int = 256, seed: int = 0, r
         ref_t, ref_p = intersect_prims(scene, brute, rs.o, rs.d, rs.tmin)
         for label, st in built.items():
             intersect_prims(scene, st, rs.o[:8], rs.d[:8], rs.tmin[:8])
-            best = math.inf
-            for _ in range(max(1, repeat)):
-                t0 = time.perf_counter()
-                t, p = intersect_prims(scene, st, rs.o, rs.d, rs.tmin)
-                best = min(best, time.perf_counter() - t0)
+            times, (t, p) = run_times(lambda: intersect_prims(scene, st, rs.o, rs.d, rs.tmin), repeat)
             bad = mismatches(scene, rs, ref_t, ref_p, t, p)
-            rows.append(Row(case, label, len(rs.o), len(bad), best))
+            rows.append(Row(case, label, len(rs.o), len(bad), min(times)))
     return rows
 
 

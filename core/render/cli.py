@@ -77,7 +77,7 @@ def run(args) -> int:
     options = RenderOptions(sampling=args.sampling, max_depth=args.max_depth, samples=args.samples, **extra)
     reference = None
     if args.reference:
-        from core.bench.error import load_reference
+        from core.render.error import load_reference
 
         reference = load_reference(args.reference)
     if (args.width is None) != (args.height is None):

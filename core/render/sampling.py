@@ -53,16 +53,12 @@ many of them were queries).
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
-import numba
 import numpy as np
 
-from core._parallel import split
-from core.accel.layout import geometry_of
 from core.errors import AdagridError
 from core.render.camera import camera_frame
-from core.render.stats import NCOUNTS, SAMPLING_COUNTS, stats_dict
+from core.render.stats import SAMPLING_COUNTS, stats_dict
+from core.render.trace import Tracer, check_tile
 
 #: below this many points a batch runs on one thread.  An adaptive tile traces
 #: one small batch per level; numba's OpenMP pool spin-waits, and on a loaded
@@ -95,79 +91,6 @@ def sample_offsets(n: int):
     return ox, oy
 
 
-def _check_rect(cf, x0, y0, x1, y1):
-    if not (0 <= x0 < x1 <= cf.width and 0 <= y0 < y1 <= cf.height):
-        raise AdagridError(
-            f"render: tile [{x0}, {x1}) x [{y0}, {y1}) is empty or outside the "
-            f"{cf.width}x{cf.height} image; give 0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height"
-        )
-
-
-@contextmanager
-def _threads_for(n_pts: int):
-    """One thread for a small batch (adaptive levels trace many); results do not depend on it."""
-    before = numba.get_num_threads()
-    if n_pts >= SERIAL_POINTS or before == 1:
-        yield
-        return
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
-
-
-class _Tracer:
-    """The kernel arguments of one tile, and its running ray counts."""
-
-    def __init__(self, scene, structure, cf, options):
-        from core.render.tiles import _accel_of, _render_arrays
-
-        self.accel = _accel_of(scene, structure)
-        self.geom = geometry_of(scene)
-        self.arrays = _render_arrays(scene)
-        self.prim_source = np.ascontiguousarray(scene.prim_source, dtype=np.int64)
-        self.cf = cf
-        self.options = options
-        self.counts = np.zeros(NCOUNTS, np.int64)
-
-    def colours(self, li, lj, owned):
-        """float64 (n, 3) linear RGB of lattice points (li, lj); owned uint8 (n,)."""
-        from core.render._kernels import trace_points
-
-        n = len(li)
-        rgb = np.zeros((n, 3))
-        if n == 0:
-            return rgb
-        mats, prim_mat, lights, bg = self.arrays
-        with _threads_for(n):
-            chunk, workers = split(n)
-            counts = np.zeros((workers, NCOUNTS), np.int64)
-            trace_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
-                          np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
-                          self.options.max_depth, self.options.ambient, chunk, rgb, counts)
-        self.counts += counts.sum(axis=0)
-        return rgb
-
-    def sources(self, li, lj, owned):
-        """int64 (n,) source primitive hit first by each point's eye ray, -1 on a miss."""
-        from core.render._sampling_kernels import prims_points
-
-        n = len(li)
-        prim = np.full(n, -1, np.int64)
-        if n == 0:
-            return prim
-        with _threads_for(n):
-            chunk, workers = split(n)
-            counts = np.zeros((workers, NCOUNTS), np.int64)
-            prims_points(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
-                          np.ascontiguousarray(owned), chunk, prim, counts)
-        self.counts += counts.sum(axis=0)
-        hit = prim >= 0
-        prim[hit] = self.prim_source[prim[hit]]
-        return prim
-
-
 # --- samples per pixel --------------------------------------------------------
 
 
@@ -178,7 +101,7 @@ def render_tile_samples(scene, structure, camera, x0: int, y0: int, x1: int, y1:
     Returns ``(rgb float32 (y1 - y0, x1 - x0, 3), stats)``; each pixel is the
     mean of its samples, summed in sample order."""
     cf = camera_frame(camera, options.sampling)
-    _check_rect(cf, x0, y0, x1, y1)
+    check_tile(cf, x0, y0, x1, y1)
     n = options.samples
     ox, oy = sample_offsets(n)
     xs = np.arange(x0, x1, dtype=np.float64) - cf.width / 2.0
@@ -187,7 +110,7 @@ def render_tile_samples(scene, structure, camera, x0: int, y0: int, x1: int, y1:
     # Points ordered (row, column, sample).
     li = np.broadcast_to(xs[None, :, None] + ox[None, None, :], (ny, nx, n)).reshape(-1)
     lj = np.broadcast_to(ys[:, None, None] + oy[None, None, :], (ny, nx, n)).reshape(-1)
-    tracer = _Tracer(scene, structure, cf, options)
+    tracer = Tracer(scene, structure, cf, options, serial_below=SERIAL_POINTS)
     rgb = tracer.colours(li, lj, np.ones(len(li), np.uint8)).reshape(ny, nx, n, 3)
     acc = rgb[:, :, 0].copy()
     for k in range(1, n):
@@ -228,11 +151,11 @@ def render_tile_adaptive(scene, structure, camera, x0: int, y0: int, x1: int, y1
     from core.render._sampling_kernels import fill_leaves
 
     cf = camera_frame(camera, "corners")
-    _check_rect(cf, x0, y0, x1, y1)
+    check_tile(cf, x0, y0, x1, y1)
     w, h = cf.width, cf.height
     s = options.spacing
     threshold = options.threshold
-    tracer = _Tracer(scene, structure, cf, options)
+    tracer = Tracer(scene, structure, cf, options, serial_below=SERIAL_POINTS)
 
     # -- the coarse squares touching the tile's corners, and their buffer -----
     a_lo, a_hi = max(0, (x0 - 1) // s), min(-(-w // s) - 1, x1 // s)

@@ -18,41 +18,18 @@ from contextlib import contextmanager
 import numba
 import numpy as np
 
-from core._parallel import split
-from core.accel.layout import geometry_of
 from core.errors import AdagridError
 from core.render.camera import camera_frame, framing_camera, lattice
+from core.render.error import image_error
 from core.render.options import RenderOptions
-from core.render.stats import NCOUNTS, empty_stats, merge_stats, stats_dict
+from core.render.stats import empty_stats, merge_stats, stats_dict
+from core.render.trace import Tracer, check_tile
 from core.scene.model import Camera
 
 #: Lattice points per parallel call of a whole-image render: render_image
 #: traces bands of whole rows of about this many points, each one parallel
 #: region (a few per image; each band a progress step).
 BAND_POINTS = 1 << 16
-
-
-def _render_arrays(scene):
-    """Contiguous material and light arrays for the kernel (cached on the scene)."""
-    arrays = scene._cache.get("render_arrays")
-    if arrays is None:
-        arrays = (
-            np.ascontiguousarray(scene.materials, dtype=np.float64),
-            np.ascontiguousarray(scene.prim_material, dtype=np.int64),
-            np.ascontiguousarray(scene.lights, dtype=np.float64).reshape(-1, 6),
-            np.ascontiguousarray(scene.background, dtype=np.float64).reshape(3),
-        )
-        scene._cache["render_arrays"] = arrays
-    return arrays
-
-
-def _accel_of(scene, structure):
-    accel = getattr(structure, "accel", None)
-    if accel is None:
-        raise AdagridError("render: pass the Structure that core.build_accel(scene, kind) returned")
-    if structure.n_prims != scene.n_prims or structure.scene_hash != scene.content_hash():
-        raise AdagridError("render: the structure was built for another scene; rebuild it with core.build_accel(scene, kind)")
-    return accel
 
 
 def scene_camera(scene, camera: Camera | None = None) -> Camera:
@@ -81,24 +58,18 @@ def render_tile(scene, structure, camera: Camera | None, x0: int, y0: int, x1: i
         return render_tile_sampled(scene, structure, camera, x0, y0, x1, y1, options)
     cf = camera_frame(camera, options.sampling)
     x0, y0, x1, y1 = (int(v) for v in (x0, y0, x1, y1))
-    if not (0 <= x0 < x1 <= cf.width and 0 <= y0 < y1 <= cf.height):
-        raise AdagridError(
-            f"render: tile [{x0}, {x1}) x [{y0}, {y1}) is empty or outside the "
-            f"{cf.width}x{cf.height} image; give 0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height"
-        )
+    check_tile(cf, x0, y0, x1, y1)
     pix = np.empty((y1 - y0, x1 - x0, 3), np.float32)
-    counts = _trace_rect(scene, _accel_of(scene, structure), cf, options, x0, y0, x1, y1, pix)
+    counts = _trace_rect(scene, structure, cf, options, x0, y0, x1, y1, pix)
     return pix, stats_dict(counts)
 
 
-def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: int, y1: int, out):
+def _trace_rect(scene, structure, cf, options: RenderOptions, x0: int, y0: int, x1: int, y1: int, out):
     """Trace the pixels [x0, x1) x [y0, y1) of centre or corner sampling in one
     parallel call (core._parallel's schedule) into ``out`` float32 (h, w, 3)
     and return their counts int64 (NCOUNTS,).  The rectangle is a tile, or a
     band of whole rows of ``render_image``: corner points on its right /
     bottom edge are owned by the next rectangle unless it ends the image."""
-    geom = geometry_of(scene)
-    mats, prim_mat, lights, bg = _render_arrays(scene)
     li, lj, nx, ny = lattice(cf.width, cf.height, x0, y0, x1, y1, options.sampling)
 
     if options.sampling == "corners":
@@ -112,19 +83,13 @@ def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: 
     else:
         owned = np.ones(nx * ny, np.uint8)
 
-    n_pts = nx * ny
-    # The schedule only spreads work over threads; no result depends on it.
-    chunk, workers = split(n_pts)
-    rgb = np.zeros((n_pts, 3))
-    counts = np.zeros((workers, NCOUNTS), np.int64)
+    tracer = Tracer(scene, structure, cf, options)
+    rgb = tracer.colours(li, lj, owned)
     # Imported here so that stats, tiling and options load without the traversal kernels.
-    from core.render._kernels import pixel_means, trace_points
-
-    trace_points(geom, accel, mats, prim_mat, lights, bg, cf.frame, li, lj, owned,
-                  options.max_depth, options.ambient, chunk, rgb, counts)
+    from core.render._kernels import pixel_means
 
     pixel_means(rgb, nx, ny, options.sampling == "corners", out)
-    return counts.sum(axis=0)
+    return tracer.counts
 
 
 def tile_rects(width: int, height: int, tile: int):
@@ -168,7 +133,7 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
     pixels), each tile parallel the same way.  ``threads``: numba threads
     (default: numba's current count).  ``progress`` shows a tqdm bar on
     stderr.  ``reference``: an optional (H, W, 3) linear RGB image of the same
-    view; the stats then hold its ``error`` block (core.bench.error.image_error:
+    view; the stats then hold its ``error`` block (core.render.error.image_error:
     rmse, max_abs, psnr_db, frac_over_1_255).  Sampled renders add a
     ``sampling`` block.
     """
@@ -181,7 +146,6 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
     else:
         rows = max(1, BAND_POINTS // (cf.width + 1))
         rects = [(0, y, cf.width, min(y + rows, cf.height)) for y in range(0, cf.height, rows)]
-        accel = _accel_of(scene, structure)
         lattice_frame = camera_frame(camera, options.sampling)
     image = np.empty((cf.height, cf.width, 3), np.float32)  # every pixel is written below
     stats = empty_stats()
@@ -197,7 +161,7 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
                     rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
                     image[y0:y1, x0:x1] = rgb
                 else:  # a band of whole rows: a contiguous slice of the image
-                    s = stats_dict(_trace_rect(scene, accel, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
+                    s = stats_dict(_trace_rect(scene, structure, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
                 stats = merge_stats(stats, s)
                 if bar is not None and x1 == cf.width:
                     bar.update(y1 - y0)
@@ -205,8 +169,6 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
         if bar is not None:
             bar.close()
     if reference is not None:
-        from core.bench.error import image_error
-
         stats["error"] = image_error(image, reference)
     return image, stats
 

@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+import time
 
 import numba
 import numpy as np
@@ -17,7 +18,7 @@ import pytest
 
 from core.accel.query import intersect_prims, occluded
 from core.accel.structure import build_accel
-from core.bench import compare, report
+from core.bench import compare, report, timing
 from core.bench.embree import compare_hits, compare_occlusion, embree_row, embree_status, rate
 from core.bench.progress import Progress
 from core.bench.scaling import fit_exponent, fits
@@ -77,8 +78,19 @@ def test_rate_and_timed():
     r = rate(1_000_000, {"median": 0.5, "min": 0.25, "max": 1.0})
     assert (r["median"], r["min"], r["max"]) == (2.0, 1.0, 4.0)
     calls = []
-    timing, out = compare.timed(lambda: calls.append(1) or len(calls), 4)
-    assert out == 4 and len(calls) == 4 and timing["min"] <= timing["median"] <= timing["max"]
+    took, out = timing.timed(lambda: calls.append(1) or len(calls), 4)
+    assert out == 4 and len(calls) == 4 and took["min"] <= took["median"] <= took["max"]
+    times, out = timing.run_times(lambda: calls.append(1) or len(calls), 0)  # at least one run
+    assert len(times) == 1 and out == 5
+    median, out = timing.median_time(lambda: time.sleep(0.002) or "x", 3)
+    assert out == "x" and median >= 0.002
+
+
+def test_best_of_alternating_keeps_each_sides_fastest_run():
+    order, clock = [], {"a": iter([5.0, 3.0, 4.0, 9.0, 1.0, 2.0]), "b": iter([7.0, 6.0, 8.0, 0.5, 9.0, 9.0])}
+    runs = {k: (lambda k=k: order.append(k) or next(clock[k])) for k in "ab"}
+    assert timing.best_of_alternating(runs, 2, 3) == [{"a": 3.0, "b": 6.0}, {"a": 1.0, "b": 0.5}]
+    assert order == list("ab" * 6)  # the sides take turns
 
 
 # -- the Embree comparison ---------------------------------------------------------------
@@ -132,7 +144,7 @@ def test_embree_row_with_a_fake_tracer():
     occ = occluded(scene, build_accel(scene, "regular"), so, sd, 0.0, stmax)
     FakeTracer.built = 0
     row = embree_row(scene, rays["primary"], rays["shadow"], {"primary_t": t, "shadow": occ},
-                     compare.timed, 2, tracer_factory=FakeTracer)
+                     timing.timed, 2, tracer_factory=FakeTracer)
     assert FakeTracer.built == 2
     hit = np.isfinite(t)
     off = hit & (np.arange(len(t)) % 3 == 0)

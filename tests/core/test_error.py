@@ -11,8 +11,9 @@ import pytest
 from PIL import Image
 
 from core.accel.structure import build_accel
-from core.bench.error import adaptive_target, error_curve, exactness, image_error, load_reference
+from core.bench.error import adaptive_target, error_curve, exactness
 from core.errors import AdagridError
+from core.render.error import image_error, load_reference
 from core.render.image import to_png
 from core.scene.model import Camera
 from tests.core.test_render import mixed_scene

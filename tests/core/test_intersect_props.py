@@ -196,5 +196,8 @@ def test_structure_of_another_scene_is_rejected(small):
     other = Scene.from_arrays(spheres=[[0.0, 0.0, 0.0, 1.0]])
     with pytest.raises(AdagridError, match="another scene"):
         intersect(other, st_, np.zeros((1, 3)), np.ones((1, 3)))
+    # A bare Accel cannot be checked against the scene: refused, as render_tile refuses it.
+    with pytest.raises(AdagridError, match=r"^occluded: pass the Structure .* not its \.accel"):
+        occluded(scene, st_.accel, np.zeros((1, 3)), np.ones((1, 3)))
     with pytest.raises(AdagridError, match="counters"):
         intersect(scene, st_, np.zeros((1, 3)), np.ones((1, 3)), counters=np.zeros(3))

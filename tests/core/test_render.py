@@ -388,8 +388,10 @@ def test_render_tile_rejects_bad_rectangles_and_foreign_structures(scene, regula
         with pytest.raises(AdagridError, match="tile"):
             render_tile(scene, regular, None, *rect)
     other = mixed_scene(lights=())
-    with pytest.raises(AdagridError, match="another scene"):
+    with pytest.raises(AdagridError, match="^render: the structure was built for another scene"):
         render_tile(other, regular, None, 0, 0, 4, 4)
+    with pytest.raises(AdagridError, match=r"^render: pass the Structure .* not its \.accel"):
+        render_tile(scene, regular.accel, None, 0, 0, 4, 4)
 
 
 def test_scene_without_camera_gets_a_framing_one():

@@ -17,7 +17,8 @@ from core.render._kernels import render_points
 from core.render.camera import camera_frame, eye_rays
 from core.render.options import RenderOptions
 from core.render.sampling import sample_offsets
-from core.render.tiles import _render_arrays, render_image, render_tile, tile_rects
+from core.render.tiles import render_image, render_tile, tile_rects
+from core.render.trace import render_arrays
 from core.scene.model import Camera, Scene
 from core.accel.layout import geometry_of
 from core.render.stats import NCOUNTS, SAMPLING_COUNTS, empty_stats, merge_stats
@@ -91,7 +92,7 @@ def test_supersampled_pixels_are_the_mean_of_their_samples(scene, structure, sam
     assert stats["sampling"]["samples"] == n and stats["sampling"]["traced_points"] == 9 * 7 * n
     cf = camera_frame(cam, sampling)
     ox, oy = sample_offsets(n)
-    mats, pm, lights, bg = _render_arrays(scene)
+    mats, pm, lights, bg = render_arrays(scene)
     want = np.zeros((7, 9, 3))
     for y in range(7):
         for x in range(9):
@@ -270,7 +271,7 @@ def test_adaptive_matches_the_naive_sampler(scene, structure, spacing, threshold
     cf = camera_frame(scene.camera, "corners")
     li = np.tile(np.arange(W + 1) - W / 2.0, H + 1)
     lj = np.repeat(np.arange(H + 1) - H / 2.0, W + 1)
-    mats, pm, lights, bg = _render_arrays(scene)
+    mats, pm, lights, bg = render_arrays(scene)
     corner_rgb = np.zeros((len(li), 3))
     render_points(geometry_of(scene), structure.accel, mats, pm, lights, bg, cf.frame, li, lj,
                   np.ones(len(li), np.uint8), 5, 0.1, len(li), corner_rgb, np.zeros((1, NCOUNTS), np.int64))
@@ -302,7 +303,7 @@ def test_options_validate_and_round_trip():
 
 
 def test_render_image_reports_the_error_against_a_reference(scene, structure):
-    from core.bench.error import image_error
+    from core.render.error import image_error
 
     ref, plain = render_image(scene, structure, options=RenderOptions(sampling="corners"))
     assert "error" not in plain
