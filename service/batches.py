@@ -15,10 +15,11 @@ import numpy as np
 from fastapi.exceptions import RequestValidationError
 
 from core.errors import AdagridError, LimitError
-from service.plan import RenderPlan, camera_from_dict, plan_render
-from service.schemas import TERMINAL, BatchCreate, BatchPublic, CameraCreate, FramePublic
+from service.plan import RenderPlan, plan_render
+from service.schemas import BatchCreate, BatchPublic, CameraCreate, FramePublic
 from service.settings import Settings
 from service.store import render_public
+from worker.protocol import TERMINAL, camera_from_dict
 
 
 def plan_batch(settings: Settings, meta: dict, body: BatchCreate) -> list[RenderPlan]:

@@ -16,10 +16,10 @@ import hashlib
 import json
 import threading
 import time
-from collections import OrderedDict
 
 from core.accel.layout import FORMAT_VERSION
 from core.errors import Cancelled
+from worker.protocol import LRU
 
 
 def structure_key(scene_id: str, kind: str, params: dict) -> str:
@@ -51,31 +51,21 @@ class StructureCache:
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
         self._lock = threading.Lock()
-        self._entries: OrderedDict[str, object] = OrderedDict()
+        self._entries = LRU(self.max_bytes, lambda s: s.nbytes)  #: key -> structure
         self._building: dict[str, threading.Lock] = {}
         self._wanted: dict[str, list] = {}  # key -> ``wanted`` of every caller waiting on it, the builder's too
         self._paid: dict[str, tuple[float, set[str]]] = {}  # key -> (build seconds, owners that had it)
         self.builds = 0  #: builds run, for tests and health
 
     def get(self, key: str):
-        with self._lock:
-            s = self._entries.get(key)
-            if s is not None:
-                self._entries.move_to_end(key)
-            return s
+        return self._entries.get(key)
 
     def put(self, key: str, structure, build_s: float = 0.0, owner: str | None = None) -> None:
         """Cache a structure that took ``build_s`` seconds to build for ``owner``."""
         with self._lock:
-            self._entries[key] = structure
-            self._entries.move_to_end(key)
             self._paid[key] = (float(build_s), set() if owner is None else {owner})
-            total = sum(s.nbytes for s in self._entries.values())
-            # Keep at least the newest entry even when it alone is over budget.
-            while total > self.max_bytes and len(self._entries) > 1:
-                old_key, old = self._entries.popitem(last=False)
+            for old_key, _ in self._entries.put(key, structure):  # the newest stays, even alone over budget
                 self._paid.pop(old_key, None)
-                total -= old.nbytes
 
     def own(self, key: str, owner: str) -> tuple[bool, float]:
         """Record that ``owner`` has had the structure ``key``: ``(new, build_s)``,
@@ -93,7 +83,7 @@ class StructureCache:
         a tenant that another tenant built a structure again after it was dropped)."""
         with self._lock:
             paid = self._paid.get(key)
-            return self._entries.get(key) if paid is not None and owner in paid[1] else None
+            return self._entries.peek(key) if paid is not None and owner in paid[1] else None
 
     def get_or_build(self, key: str, build, owner: str | None = None, wanted=lambda: True):
         # ``owner``: whose render builds, recorded as the structure appears

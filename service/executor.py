@@ -20,7 +20,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numba
@@ -28,8 +27,9 @@ import numba
 from core.errors import AdagridError, Cancelled
 from service.cache import StructureCache
 from service.metrics import MemoryMetrics, build_fields, tile_fields
-from service.plan import RenderPlan, camera_from_dict
-from service.store import MemoryStore, assemble
+from service.plan import RenderPlan
+from service.store import MemoryStore
+from worker.protocol import LIVE, LRU, Status, cache_field, camera_from_dict
 
 log = logging.getLogger("adagrid.service")
 
@@ -53,8 +53,7 @@ class EmbeddedExecutor:
         self._tiles = ThreadPoolExecutor(settings.threads, thread_name_prefix="adagrid-tile",
                                          initializer=numba.set_num_threads, initargs=(1,))
         self._renders = ThreadPoolExecutor(2, thread_name_prefix="adagrid-render")
-        self._scenes: OrderedDict[str, object] = OrderedDict()
-        self._scene_lock = threading.Lock()
+        self._scenes = LRU(_SCENES_KEPT)  #: scene id -> parsed Scene
         self._cancelled: set[str] = set()
         self._closing = threading.Event()
         self.metrics = MemoryMetrics()  #: what GET /metrics reports (service.metrics)
@@ -83,10 +82,10 @@ class EmbeddedExecutor:
     def cancel(self, rid: str) -> bool:
         """Mark ``rid`` cancelled; its tiles not yet started are skipped."""
         self._cancelled.add(rid)
-        ok = self.store.transition(rid, "cancelled", ("queued", "building", "tracing", "stitching"))
+        ok = self.store.transition(rid, Status.CANCELLED, LIVE)
         if ok:
             self.store.update_render(rid, finished=time.time())
-            self.metrics.render("cancelled")
+            self.metrics.render(Status.CANCELLED)
             self._not_waiting(rid)
         return ok
 
@@ -111,17 +110,11 @@ class EmbeddedExecutor:
         from core.scene.io import load_scene_bytes
         from core.scene.nff import ACCEPTED
 
-        with self._scene_lock:
-            scene = self._scenes.get(sid)
-            if scene is not None:
-                self._scenes.move_to_end(sid)
-                return scene
-        data, filename = self.store.scene_data(sid)
-        scene = load_scene_bytes(data, filename, limits=ACCEPTED)  # the upload passed its limits
-        with self._scene_lock:
-            self._scenes[sid] = scene
-            while len(self._scenes) > _SCENES_KEPT:
-                self._scenes.popitem(last=False)
+        scene = self._scenes.get(sid)
+        if scene is None:
+            data, filename = self.store.scene_data(sid)
+            scene = load_scene_bytes(data, filename, limits=ACCEPTED)  # the upload passed its limits
+            self._scenes.put(sid, scene)
         return scene
 
     def _run(self, rid: str, sid: str, plan: RenderPlan) -> None:
@@ -138,15 +131,16 @@ class EmbeddedExecutor:
             self._not_waiting(rid)
 
     def _fail(self, rid: str, reason: str) -> None:
-        if self.store.transition(rid, "failed", ("queued", "building", "tracing", "stitching")):
+        if self.store.transition(rid, Status.FAILED, LIVE):
             self.store.update_render(rid, error=reason, finished=time.time())
-            self.metrics.render("failed")
+            self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
         from core.accel.structure import build_accel
         from core.render.image import png_bytes
         from core.render.options import RenderOptions
         from core.render.stats import merge_stats
+        from core.render.tiles import stitch_tiles
 
         store = self.store
         scene = self._scene(sid)
@@ -154,7 +148,7 @@ class EmbeddedExecutor:
         # Structure: from the cache, or built once for every waiting render;
         # the build stops once every render waiting for it is cancelled.
         hit = self.cache.get(plan.structure_key) is not None
-        if not hit and not store.transition(rid, "building", ("queued",)):
+        if not hit and not store.transition(rid, Status.BUILDING, (Status.QUEUED,)):
             return  # cancelled while queued
         owner = store.render_state(None, rid)["owner"]
         structure, built, build_s = self.cache.get_or_build(
@@ -163,10 +157,10 @@ class EmbeddedExecutor:
         )
         # The facts; service.store.render_public decides what the owner is told.
         owner_new, structure_build_s = self.cache.own(plan.structure_key, owner)
-        self.metrics.add({**build_fields(build_s), "cache:miss": 1} if built else {"cache:hit": 1})
+        self.metrics.add({**build_fields(build_s), cache_field("miss"): 1} if built else {cache_field("hit"): 1})
         store.update_render(rid, cache_hit=not built, build_s=build_s, owner_new=owner_new,
                             structure_build_s=structure_build_s)
-        if not store.transition(rid, "tracing", ("queued", "building")):
+        if not store.transition(rid, Status.TRACING, (Status.QUEUED, Status.BUILDING)):
             return
 
         # Tiles: fanned out, progress counted as each finishes.
@@ -179,7 +173,7 @@ class EmbeddedExecutor:
         ]
         for f in as_completed(futures):
             f.result()
-        if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, "stitching", ("tracing",)):
+        if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, Status.STITCHING, (Status.TRACING,)):
             return
 
         # Stitch: the tiles in index order, statistics summed in the same order.
@@ -188,16 +182,16 @@ class EmbeddedExecutor:
         missing = [i for i in range(len(plan.rects)) if i not in tiles]
         if missing:
             raise RuntimeError(f"tiles {missing[:8]} have no result")
-        image = assemble(plan.camera["width"], plan.camera["height"], [(tiles[i][0], tiles[i][1]) for i in sorted(tiles)])
+        image = stitch_tiles(plan.camera["width"], plan.camera["height"], [tiles[i][:2] for i in sorted(tiles)])
         stats = None
         for i in sorted(tiles):
             stats = tiles[i][2] if stats is None else merge_stats(stats, tiles[i][2])
         store.put_png(rid, png_bytes(image))
         store.drop_tiles(rid)
         store.update_render(rid, stats=stats, workers={"embedded": len(tiles)}, stitch_s=time.perf_counter() - t0)
-        if store.transition(rid, "done", ("stitching",)):
+        if store.transition(rid, Status.DONE, (Status.STITCHING,)):
             store.update_render(rid, finished=time.time())
-            self.metrics.render("done")
+            self.metrics.render(Status.DONE)
 
     def _tile(self, rid, index, rect, scene, structure, camera, options) -> None:
         from core.render.tiles import render_tile

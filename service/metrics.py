@@ -5,7 +5,8 @@ fields (below); the embedded executor adds to a ``MemoryMetrics`` of them in
 this process, and in Redis mode every party adds to one hash, ``P metrics``
 (``RedisStore.metrics_key``; its name travels in the job spec as
 ``keys["metrics"]``, like every other key), so a scrape of any API process
-covers every worker:
+covers every worker.  The field names are worker.protocol's (``render_field``,
+``tile_fields``, ...), the one home both sides write them from:
 
 - ``renders:{status}``   renders submitted (``submitted``: the API process), and
   reaching ``done`` (the stitching worker), ``failed`` (a worker, or the
@@ -33,11 +34,13 @@ Gauges are read at scrape time from the executor: ``adagrid_queue_depth``
 
 from __future__ import annotations
 
-import bisect
 import threading
 
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 from prometheus_client.registry import Collector, CollectorRegistry
+
+from worker import protocol
+from worker.protocol import BUILD_S, BUILDS, RAYS, TILE_S, TILES, bucket_field, cache_field, render_field, sum_field
 
 #: Upper bounds (seconds) of the tile-trace histogram: a 64 x 64 tile of a
 #: small scene traces in well under a millisecond, a sampled tile of a big one in seconds.
@@ -48,23 +51,14 @@ BUILD_BUCKETS = (0.001, 0.005, 0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 
 STATUSES = ("submitted", "done", "failed", "cancelled")
 
 
-def bucket(bounds, seconds: float) -> int:
-    """Index of the bucket ``seconds`` falls in: the first bound >= it (Prometheus's ``le``)."""
-    return bisect.bisect_left(bounds, seconds)
-
-
 def tile_fields(seconds, rays: int) -> dict:
     """The field increments of tiles traced in ``seconds`` (one per tile), with ``rays`` rays in all."""
-    fields = {"tiles": len(seconds), "rays": int(rays), "tile_s:sum": float(sum(seconds))}
-    for s in seconds:
-        key = f"tile_s:{bucket(TILE_BUCKETS, s)}"
-        fields[key] = fields.get(key, 0) + 1
-    return fields
+    return protocol.tile_fields(seconds, rays, TILE_BUCKETS)
 
 
 def build_fields(seconds: float) -> dict:
     """The field increments of one structure build of ``seconds``."""
-    return {"builds": 1, "build_s:sum": float(seconds), f"build_s:{bucket(BUILD_BUCKETS, seconds)}": 1}
+    return protocol.build_fields(seconds, BUILD_BUCKETS)
 
 
 def spec_block() -> dict:
@@ -85,7 +79,7 @@ class MemoryMetrics:
                 self._fields[k] = self._fields.get(k, 0) + v
 
     def render(self, status: str) -> None:
-        self.add({f"renders:{status}": 1})
+        self.add({render_field(status): 1})
 
     def fields(self) -> dict[str, float]:
         with self._lock:
@@ -99,19 +93,19 @@ class RedisMetrics:
         self.redis, self.key = redis, key
 
     def render(self, status: str) -> None:
-        self.redis.hincrby(self.key, f"renders:{status}", 1)
+        self.redis.hincrby(self.key, render_field(status), 1)
 
     def fields(self) -> dict[str, float]:
         return {k.decode(): float(v) for k, v in self.redis.hgetall(self.key).items()}
 
 
 def _histogram(name: str, doc: str, fields: dict, prefix: str, bounds) -> HistogramMetricFamily:
-    counts = [int(fields.get(f"{prefix}:{i}", 0)) for i in range(len(bounds) + 1)]
+    counts = [int(fields.get(bucket_field(prefix, i), 0)) for i in range(len(bounds) + 1)]
     cumulative, buckets = 0, []
     for le, n in zip([repr(float(b)) for b in bounds] + ["+Inf"], counts):
         cumulative += n
         buckets.append((le, cumulative))
-    return HistogramMetricFamily(name, doc, buckets=buckets, sum_value=fields.get(f"{prefix}:sum", 0.0))
+    return HistogramMetricFamily(name, doc, buckets=buckets, sum_value=fields.get(sum_field(prefix), 0.0))
 
 
 class AdagridCollector(Collector):
@@ -126,24 +120,24 @@ class AdagridCollector(Collector):
         renders = CounterMetricFamily("adagrid_renders", "Renders submitted (status=submitted) and renders reaching "
                                       "each terminal status (done, failed, cancelled).", labels=["status"])
         for status in STATUSES:
-            renders.add_metric([status], int(f.get(f"renders:{status}", 0)))
+            renders.add_metric([status], int(f.get(render_field(status), 0)))
         yield renders
         yield CounterMetricFamily("adagrid_tiles_traced", "Tiles traced (a tile re-run after its worker was lost "
-                                  "counts again).", value=int(f.get("tiles", 0)))
-        yield _histogram("adagrid_tile_seconds", "Trace seconds per tile.", f, "tile_s", TILE_BUCKETS)
+                                  "counts again).", value=int(f.get(TILES, 0)))
+        yield _histogram("adagrid_tile_seconds", "Trace seconds per tile.", f, TILE_S, TILE_BUCKETS)
         yield CounterMetricFamily("adagrid_rays_traced", "Rays traced: eye, shadow, reflected and refracted "
-                                  "(the tiles' stats rays.total).", value=int(f.get("rays", 0)))
-        tile_s = f.get("tile_s:sum", 0.0)
+                                  "(the tiles' stats rays.total).", value=int(f.get(RAYS, 0)))
+        tile_s = f.get(sum_field(TILE_S), 0.0)
         yield GaugeMetricFamily("adagrid_rays_per_second", "Rays traced per second of tile tracing: "
                                 "adagrid_rays_traced_total / adagrid_tile_seconds_sum (0 before the first tile).",
-                                value=f.get("rays", 0) / tile_s if tile_s > 0 else 0.0)
+                                value=f.get(RAYS, 0) / tile_s if tile_s > 0 else 0.0)
         yield CounterMetricFamily("adagrid_structure_builds", "Acceleration structures built (and stored).",
-                                  value=int(f.get("builds", 0)))
-        yield _histogram("adagrid_build_seconds", "Seconds per structure build.", f, "build_s", BUILD_BUCKETS)
+                                  value=int(f.get(BUILDS, 0)))
+        yield _histogram("adagrid_build_seconds", "Seconds per structure build.", f, BUILD_S, BUILD_BUCKETS)
         cache = CounterMetricFamily("adagrid_structure_cache", "Renders whose structure came from the cache "
                                     "(result=hit) or was built for them (result=miss).", labels=["result"])
         for result in ("hit", "miss"):
-            cache.add_metric([result], int(f.get(f"cache:{result}", 0)))
+            cache.add_metric([result], int(f.get(cache_field(result), 0)))
         yield cache
         yield GaugeMetricFamily("adagrid_queue_depth", "Tiles waiting for a tracer, summed over the live renders "
                                 "(submitted, not yet started by a tile thread or claimed by a worker).",

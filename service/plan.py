@@ -13,6 +13,7 @@ from core.scene.model import Camera
 from service.cache import structure_key
 from service.schemas import RenderCreate
 from service.settings import Settings
+from worker.protocol import Status, camera_fields, camera_from_dict
 
 
 #: RenderCreate fields that are RenderOptions fields of the same name
@@ -31,13 +32,6 @@ class RenderPlan:
     content_hash: str  #: the scene's (core Scene.content_hash): what the structure must be built from
 
 
-def camera_from_dict(d: dict) -> Camera:
-    return Camera(
-        eye=tuple(d["eye"]), at=tuple(d["at"]), up=tuple(d["up"]), angle=float(d["angle"]),
-        hither=float(d["hither"]), width=int(d["width"]), height=int(d["height"]),
-    )
-
-
 def plan_render(settings: Settings, content_hash: str, file_camera: dict | None, body: RenderCreate) -> RenderPlan:
     """``content_hash``: the scene's (core Scene.content_hash), which keys the
     structure; ``file_camera``: the upload's camera, the default view."""
@@ -46,8 +40,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
     from core.render.options import RenderOptions
     from core.render.tiles import tile_rects
 
-    base = dict(file_camera) if file_camera else asdict(Camera())
-    base = {"eye": base.get("eye", base.get("from")), **{k: v for k, v in base.items() if k != "from"}}
+    base = camera_fields(file_camera) if file_camera else asdict(Camera())
     given = body.camera.model_dump(exclude_none=True)
     camera = {**base, **given}
     camera = camera_from_dict(camera)
@@ -101,7 +94,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
 def initial_state(owner: str, scene_id: str, plan: RenderPlan, now: float) -> dict:
     """The state a new render of ``plan`` starts in (what the stores keep)."""
     return {
-        "owner": owner, "scene_id": scene_id, "status": "queued", "tiles_total": len(plan.rects),
+        "owner": owner, "scene_id": scene_id, "status": Status.QUEUED, "tiles_total": len(plan.rects),
         "width": plan.camera["width"], "height": plan.camera["height"], "tile_size": plan.tile_size,
         "accel": {"kind": plan.kind, "params": plan.params}, "camera": plan.camera, "created": now,
     }

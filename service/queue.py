@@ -1,23 +1,12 @@
 """Redis mode: a render becomes RQ jobs run by ``adagrid worker`` processes,
 and a watchdog re-runs the tiles of workers that died.
 
-The service enqueues by dotted path (``worker.tasks.trace_tiles``) and never
-imports worker code.  What a worker needs is in the render's job spec, a JSON
+The service enqueues by dotted path (``worker.tasks.trace_tiles``) and
+imports no worker code but the protocol both sides share (``worker.protocol``).  What a worker needs is in the render's job spec, a JSON
 document written once per render at ``keys["spec"]``; every job's only
 argument is the spec key, so a job stays small however many tiles a render
-has.  The spec (version 2)::
-
-    {"version": 2, "render_id", "scene_id" (the upload), "content_hash" (its scene's:
-     a stored structure must be of it),
-     "scene_key":  hash with the uploaded file ("data", "filename"),
-     "camera": core Camera fields, "options": RenderOptions.to_dict(),
-     "kind", "params" (complete), "width", "height", "tiles" (count), "tile_size",
-     "keys": every key of the render (service.store.RedisStore.render_keys) plus
-             "structure" and "structure_lock" (service.cache.structure_key),
-     "queue", "job_prefix", "lease_s", "batch_s", "max_attempts", "result_ttl_s",
-     "structure_ttl_s", "job_timeout_s",
-     "metrics": the bucket bounds of the counters a worker adds to keys["metrics"]
-                (service.metrics.spec_block; without it a worker counts nothing)}
+has.  The spec is ``worker.protocol.RenderSpec`` (versioned: a worker of
+another version fails the render saying so), its keys ``RedisKeys``'.
 
 Tiles are pulled, not pushed.  The tile indices wait in the list
 ``keys["todo"]`` (tile i is core.render.tiles.tile_rects(...)[i]); the
@@ -40,7 +29,8 @@ slot at its next batch write, which claims nothing once the render is no
 longer queued, building or tracing.
 
 Job ids are ``job_prefix + unit + "-" + suffix`` with unit ``slot`` or
-``stitch``, so the watchdog can tell what a queued job is.
+``stitch`` (``worker.protocol.job_id``), so the watchdog can tell what a
+queued job is.
 
 Dead workers.  A worker's lease on a tile (a key with a TTL of ``lease_s``,
 renewed every ``lease_s / 3`` by a thread) lapses when the worker dies.
@@ -59,7 +49,6 @@ Re-running a tile is harmless: its result is deterministic and ``done`` is a set
 
 from __future__ import annotations
 
-import json
 import logging
 import secrets
 import threading
@@ -72,15 +61,11 @@ from rq.serializers import JSONSerializer
 
 from service.metrics import RedisMetrics, spec_block
 from service.plan import RenderPlan
-from service.schemas import TERMINAL
 from service.store import RedisStore
+from worker.protocol import (LIVE, SPEC_VERSION, STITCH_FUNC, TERMINAL, TRACE_FUNC, RenderSpec, SpecError, Status,
+                             job_options, job_unit, spec_from_json)
 
 log = logging.getLogger("adagrid.service")
-
-TILE_FUNC = "worker.tasks.trace_tiles"
-STITCH_FUNC = "worker.tasks.stitch"
-SPEC_VERSION = 2
-_LIVE = ("queued", "building", "tracing", "stitching")
 
 
 class RQExecutor:
@@ -114,31 +99,31 @@ class RQExecutor:
     def submit(self, rid: str, scene_id: str, plan: RenderPlan, state: dict) -> None:
         s = self.settings
         keys = {**self.store.render_keys(rid), **self.store.structure_keys(plan.structure_key)}
-        spec = {
-            "version": SPEC_VERSION,
-            "render_id": rid,
-            "scene_id": scene_id,
-            "content_hash": plan.content_hash,
-            "scene_key": self.store.scene_key(scene_id),
-            "camera": plan.camera,
-            "options": plan.options,
-            "kind": plan.kind,
-            "params": plan.params,
-            "width": plan.camera["width"],
-            "height": plan.camera["height"],
-            "tiles": len(plan.rects),
-            "tile_size": plan.tile_size,
-            "keys": keys,
-            "queue": s.queue,
-            "job_prefix": f"{rid}-",
-            "lease_s": s.lease_s,
-            "batch_s": s.tile_batch_s,
-            "max_attempts": s.max_attempts,
-            "result_ttl_s": s.result_ttl_s,
-            "structure_ttl_s": s.structure_ttl_s,
-            "job_timeout_s": s.job_timeout_s,
-            "metrics": spec_block(),
-        }
+        spec = RenderSpec(
+            version=SPEC_VERSION,
+            render_id=rid,
+            scene_id=scene_id,
+            content_hash=plan.content_hash,
+            scene_key=self.store.scene_key(scene_id),
+            camera=plan.camera,
+            options=plan.options,
+            kind=plan.kind,
+            params=plan.params,
+            width=plan.camera["width"],
+            height=plan.camera["height"],
+            tiles=len(plan.rects),
+            tile_size=plan.tile_size,
+            keys=keys,
+            queue=s.queue,
+            job_prefix=f"{rid}-",
+            lease_s=s.lease_s,
+            batch_s=s.tile_batch_s,
+            max_attempts=s.max_attempts,
+            result_ttl_s=s.result_ttl_s,
+            structure_ttl_s=s.structure_ttl_s,
+            job_timeout_s=s.job_timeout_s,
+            metrics=spec_block(),
+        )
         n = len(plan.rects)
         pipe = self.redis.pipeline(transaction=True)
         for start in range(0, n, 4096):  # bounded commands
@@ -149,12 +134,12 @@ class RQExecutor:
         self.store.create_render(rid, dict(state, last_progress=state["created"]), spec)
         self.metrics.render("submitted")
         slots = min(n, s.slots_per_render)
-        self.queue.enqueue_many([self._job_data(spec, "slot", TILE_FUNC, [keys["spec"]]) for _ in range(slots)])
+        self.queue.enqueue_many([self._job_data(spec, "slot", TRACE_FUNC, [keys["spec"]]) for _ in range(slots)])
 
     def cancel(self, rid: str) -> bool:
         """Mark ``rid`` cancelled and empty its todo list; its slots stop after
         the tile they are tracing, queued slots return at once."""
-        ok = self.store.transition(rid, "cancelled", _LIVE)
+        ok = self.store.transition(rid, Status.CANCELLED, LIVE)
         if ok:
             keys = self.store.render_keys(rid)
             self.store.update_render(rid, finished=time.time())
@@ -166,7 +151,7 @@ class RQExecutor:
     def waiting_tiles(self) -> int:
         """Tiles waiting in the todo lists of the active renders (not yet
         claimed by a worker): one SMEMBERS and one pipeline of LLENs."""
-        renders = self.redis.smembers(self.store.render_keys("_")["active"])
+        renders = self.redis.smembers(self.store.keys.active())
         pipe = self.redis.pipeline(transaction=False)
         for rid in renders:
             pipe.llen(self.store.render_keys(rid.decode())["todo"])
@@ -190,21 +175,10 @@ class RQExecutor:
             return {"kind": "rq", "queue": self.queue.name, "reachable": False, "error": type(err).__name__}
 
     # -- jobs ---------------------------------------------------------------------
-    def _job_data(self, spec: dict, unit: str, func: str, args: list):
-        s = self.settings
-        return Queue.prepare_data(
-            func,
-            args=args,
-            job_id=f"{spec['job_prefix']}{unit}-{secrets.token_hex(4)}",
-            timeout=s.job_timeout_s,
-            result_ttl=0,  # the result lives in our keys; finished jobs need not stay
-            failure_ttl=s.result_ttl_s,
-            ttl=s.job_timeout_s + s.result_ttl_s,  # worker.tasks.job_ttl_s: a record never outlives its use
-            retry=Retry(max=s.max_attempts - 1) if s.max_attempts > 1 else None,
-            description=f"adagrid render {spec['render_id']} {unit}",
-        )
+    def _job_data(self, spec: RenderSpec, unit: str, func: str, args: list):
+        return Queue.prepare_data(func, args=args, **job_options(spec, unit, Retry))
 
-    def _requeue(self, rid: str, spec: dict, unit: str, why: str, slot: bool = True) -> bool:
+    def _requeue(self, rid: str, spec: RenderSpec, unit: str, why: str, slot: bool = True) -> bool:
         """Run ``unit`` (a tile index or "stitch") again, or fail the render when
         it was lost too often."""
         keys = spec["keys"]
@@ -214,7 +188,7 @@ class RQExecutor:
         if lost > self.settings.max_attempts:
             reason = (f"{name} was lost {lost} times ({why}): the workers running it died, "
                       "killed or out of memory; check the workers' logs and memory, then render again")
-            if self.store.transition(rid, "failed", _LIVE):
+            if self.store.transition(rid, Status.FAILED, LIVE):
                 self.store.update_render(rid, error=reason, finished=time.time())
                 self.metrics.render("failed")
             self.redis.srem(keys["active"], rid)
@@ -226,7 +200,7 @@ class RQExecutor:
             self.redis.lpush(keys["todo"], int(unit))  # to the front: it is the oldest work
             if not slot:
                 return True
-            job = self._job_data(spec, "slot", TILE_FUNC, [keys["spec"]])
+            job = self._job_data(spec, "slot", TRACE_FUNC, [keys["spec"]])
         self.queue.enqueue_many([job])
         return True
 
@@ -246,18 +220,18 @@ class RQExecutor:
         Only one service process scans at a time (a lock that expires before
         the next pass)."""
         now = time.time() if now is None else now
-        lock = f"{self.settings.key_prefix}watchdog"
+        lock = self.store.keys.watchdog()
         ttl_ms = max(1, int(900 * self.settings.watchdog_interval_s))
         if not self.redis.set(lock, self._token, nx=True, px=ttl_ms):
             return 0
         requeued = 0
         queued = None  # unit names of queued jobs, read once per pass when needed
-        active = self.store.render_keys("_")["active"]
+        active = self.store.keys.active()
         renders = self.redis.smembers(active)
         stranded = self._stranded(now) if renders else None
         for raw in renders:
             rid = raw.decode()
-            if stranded and self.store.transition(rid, "failed", _LIVE):
+            if stranded and self.store.transition(rid, Status.FAILED, LIVE):
                 self.store.update_render(rid, error=stranded, finished=now)
                 self.metrics.render("failed")
                 self.redis.srem(active, rid)
@@ -267,7 +241,11 @@ class RQExecutor:
             if spec_raw is None or status is None or status.decode() in TERMINAL:
                 self.redis.srem(active, rid)
                 continue
-            spec = json.loads(spec_raw)
+            try:
+                spec = spec_from_json(spec_raw)
+            except SpecError as err:  # another version's render: its own API's watchdog looks after it
+                log.warning("watchdog: render %s: %s", rid, err)
+                continue
             keys = spec["keys"]
             self.store.keep_alive(rid)  # a render longer than result_ttl_s keeps its keys
 
@@ -300,9 +278,9 @@ class RQExecutor:
                             rid, spec, str(i), "it was neither done, running nor waiting", slot=False):
                         todo.add(i)
                         requeued += 1
-                if todo and "slot" not in mine and self.store.render_state(None, rid)["status"] in _LIVE:
+                if todo and "slot" not in mine and self.store.render_state(None, rid)["status"] in LIVE:
                     log.warning("render %s: %d tiles wait but no slot is queued; enqueueing one", rid, len(todo))
-                    self.queue.enqueue_many([self._job_data(spec, "slot", TILE_FUNC, [keys["spec"]])])
+                    self.queue.enqueue_many([self._job_data(spec, "slot", TRACE_FUNC, [keys["spec"]])])
                     requeued += 1
             self.redis.hset(self.store.render_key(rid), "last_progress", now)
         return requeued
@@ -325,9 +303,9 @@ class RQExecutor:
     def _queued_units(self) -> dict[str, set[str]]:
         """render id -> kinds of its jobs waiting in the queue ("slot", "stitch")."""
         out: dict[str, set[str]] = {}
-        for job_id in self.queue.get_job_ids():
-            parts = job_id.split("-")
-            if len(parts) == 3:
-                out.setdefault(parts[0], set()).add(parts[1])
+        for job in self.queue.get_job_ids():
+            unit = job_unit(job)
+            if unit is not None:
+                out.setdefault(unit[0], set()).add(unit[1])
         return out
 

@@ -13,6 +13,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from core.errors import LimitError
+from worker.protocol import camera_public
 
 DEFAULT_FILENAME = "scene.nff"
 
@@ -152,11 +153,9 @@ def upload_id(scene) -> str:
 
 def scene_meta(scene, filename: str) -> dict:
     """The ScenePublic fields of a parsed scene (JSON-ready)."""
-    cam = scene.camera
-    camera = None
-    if cam is not None:
-        camera = {"from": list(cam.eye), "at": list(cam.at), "up": list(cam.up), "angle": cam.angle,
-                  "hither": cam.hither, "width": cam.width, "height": cam.height}
+    from dataclasses import asdict
+
+    camera = None if scene.camera is None else camera_public(asdict(scene.camera))
     return {
         "scene_id": upload_id(scene),
         "content_hash": scene.content_hash(),

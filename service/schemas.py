@@ -10,13 +10,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from core.accel.structure import BUILDERS, DEFAULT_KIND, params_schema
 from core.render.options import MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING
 from core.scene.model import MAX_COORD
+from worker.protocol import STATUSES
 
 Vec3 = tuple[float, float, float]
 #: a point or direction a request may give: finite, within the scenes' bound (core.scene.model.MAX_COORD)
 Coord = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
 
-RenderStatus = Literal["queued", "building", "tracing", "stitching", "done", "failed", "cancelled"]
-TERMINAL = ("done", "failed", "cancelled")
+#: a render's status, for the OpenAPI schema: the values of worker.protocol.Status, their one home
+RenderStatus = Literal[STATUSES]
 
 
 class FieldProblem(BaseModel):

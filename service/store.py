@@ -4,39 +4,9 @@ Both stores answer the same questions for the routes; ``owner`` is the tag of
 the caller's API key (``"-"`` without keys), and a scene or render of another
 owner is reported missing, so the routes answer 404.
 
-Redis key layout (``P`` = ``Settings.key_prefix``, default ``adagrid:``).  The
-service owns this layout; a worker never derives a key name itself: every
-name it needs travels in the render's job spec (``spec["keys"]``, see
-``service.queue``), so worker code and service code share no module.
-
-- ``P scene:{sid}``             hash: ``data`` (the uploaded bytes), ``filename`` (the first upload's:
-  it tells the format), ``meta:{owner}`` (JSON ScenePublic of that owner's upload: its file name; a
-  scene is visible to the owners that uploaded it) and ``until:{owner}`` (epoch s: that owner's
-  upload expires ``scene_ttl_s`` after the owner's last upload or render request of it, whatever
-  other owners do); the hash expires with its last owner's upload, or when its last owner deletes it
-- ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
-  tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
-  ``cache_hit`` ("1"/"0": the structure came from the cache or was built for this render; absent until
-  known), ``owner_new`` ("1" when this render was its owner's first to have the structure) and
-  ``structure_build_s`` (then: the seconds the structure's build took), ``build_s trace_s stitch_s``
-  (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles).  What a client is told
-  of the cache is ``render_public``'s to decide (``_cache_view``)
-- ``P render:{rid}:spec``       JSON job spec, written once
-- ``P render:{rid}:todo``       list of tile indices waiting for a worker (claimed by LPOP)
-- ``P render:{rid}:done``       set of finished tile indices (SADD is idempotent: a tile run twice counts once)
-- ``P render:{rid}:running``    set of units being run (tile index, or ``stitch``), each with a lease
-- ``P render:{rid}:lease:{u}``  a worker's lease on unit u (value: its name), expires ``lease_s`` after its last renewal
-- ``P render:{rid}:attempts``   hash unit -> times the watchdog found it lost and ran it again
-- ``P render:{rid}:tile:{i}``   hash: ``rgb`` float32 little-endian C-order (h, w, 3) bytes, ``stats`` JSON,
-  ``rect`` "x0,y0,x1,y1", ``by`` the worker's name
-- ``P render:{rid}:png``        the stitched PNG
-- ``P batch:{bid}``             JSON batch record (owner, scene_id, renders: the frames' render ids, fps,
-  created); expires ``result_ttl_s`` after it was last read
-- ``P renders:active``          set of render ids the watchdog looks after
-- ``P metrics``                 hash of the operator counters (fields in service.metrics), never expires
-- ``P struct:{key}`` / ``P struct:{key}:lock``  the structure cache (service.cache.structure_key) and its build lock
-- ``P struct:{key}:build_s``    seconds the structure's build took; ``P struct:{key}:owners`` set of the owners
-  whose renders have had it (reset to the builder's when it is built).  Both expire with the structure
+Redis key layout: ``worker.protocol`` (RedisKeys), the one home of every key
+name; a worker never derives one itself: every name it needs travels in the
+render's job spec (``spec["keys"]``, see ``service.queue``).
 """
 
 from __future__ import annotations
@@ -48,20 +18,7 @@ import time
 import numpy as np
 
 from service.schemas import CameraPublic, RenderPublic, Timings
-
-#: Atomic status change: KEYS[1] render hash, ARGV[1] new status, ARGV[2:] the
-#: statuses it may change from.  Returns 1 when it changed.  (worker.tasks holds
-#: the same script: the two packages share no code.)
-TRANSITION_LUA = """
-local cur = redis.call('HGET', KEYS[1], 'status')
-for i = 2, #ARGV do
-  if cur == ARGV[i] then
-    redis.call('HSET', KEYS[1], 'status', ARGV[1])
-    return 1
-  end
-end
-return 0
-"""
+from worker.protocol import TRANSITION_LUA, RedisKeys, Status, decode_tile, spec_to_json
 
 _JSON_FIELDS = ("accel", "camera", "stats", "workers")
 _FLOAT_FIELDS = ("created", "first_start", "last_progress", "finished", "build_s", "trace_s", "stitch_s",
@@ -117,15 +74,6 @@ def render_public(rid: str, state: dict, now: float | None = None) -> RenderPubl
         workers=state.get("workers"),
         error=state.get("error"),
     )
-
-
-def assemble(width: int, height: int, tiles) -> np.ndarray:
-    """Place tiles ``[(rect, rgb float32 (h, w, 3)), ...]`` into a float32
-    (height, width, 3) image; pixels of missing tiles stay 0."""
-    image = np.zeros((height, width, 3), np.float32)
-    for (x0, y0, x1, y1), rgb in tiles:
-        image[y0:y1, x0:x1] = rgb
-    return image
 
 
 #: Drop one owner's (ARGV[1]) record of a scene, given the time ARGV[2]; the
@@ -295,18 +243,19 @@ class RedisStore:
     def __init__(self, redis, prefix: str, result_ttl_s: int, scene_ttl_s: int = 7 * 86400):
         self.redis = redis
         self.prefix = prefix
+        self.keys = RedisKeys(prefix)  #: every key name (worker.protocol)
         self.ttl = int(result_ttl_s)
         self.scene_ttl = int(scene_ttl_s)
         self._transition = redis.register_script(TRANSITION_LUA)
         self._delete_scene = redis.register_script(DELETE_SCENE_LUA)
         self._accepted = _Accepted()
 
-    # key names
+    # key names (worker.protocol.RedisKeys)
     def scene_key(self, sid: str) -> str:
-        return f"{self.prefix}scene:{sid}"
+        return self.keys.scene(sid)
 
     def render_key(self, rid: str) -> str:
-        return f"{self.prefix}render:{rid}"
+        return self.keys.render(rid)["state"]
 
     def keep_alive(self, rid: str) -> bool:
         """Restart the time to live of every key of a live render once half of
@@ -326,31 +275,15 @@ class RedisStore:
         return True
 
     def render_keys(self, rid: str) -> dict[str, str]:
-        """Every key of one render, as the job spec hands them to workers.
-        ``lease`` and ``tile`` are prefixes: the unit or tile index is appended."""
-        base = self.render_key(rid)
-        return {
-            "state": base,
-            "spec": f"{base}:spec",
-            "todo": f"{base}:todo",
-            "done": f"{base}:done",
-            "running": f"{base}:running",
-            "lease": f"{base}:lease:",
-            "attempts": f"{base}:attempts",
-            "tile": f"{base}:tile:",
-            "png": f"{base}:png",
-            "active": f"{self.prefix}renders:active",
-            "metrics": self.metrics_key(),
-        }
+        """Every key of one render, as the job spec hands them to workers."""
+        return self.keys.render(rid)
 
     def metrics_key(self) -> str:
         """The hash of counters every worker and API process adds to (service.metrics)."""
-        return f"{self.prefix}metrics"
+        return self.keys.metrics()
 
     def structure_keys(self, key: str) -> dict[str, str]:
-        base = f"{self.prefix}struct:{key}"
-        return {"structure": base, "structure_lock": f"{base}:lock", "structure_build_s": f"{base}:build_s",
-                "structure_owners": f"{base}:owners"}
+        return self.keys.structure(key)
 
     # scenes
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:
@@ -393,7 +326,7 @@ class RedisStore:
         pipe = self.redis.pipeline(transaction=True)
         pipe.hset(keys["state"], mapping=flat)
         pipe.expire(keys["state"], self.ttl)
-        pipe.set(keys["spec"], json.dumps(spec), ex=self.ttl)
+        pipe.set(keys["spec"], spec_to_json(spec), ex=self.ttl)
         pipe.sadd(keys["active"], rid)
         pipe.execute()
         self._accepted.add(rid, state, time.time() + self.ttl)
@@ -437,9 +370,7 @@ class RedisStore:
             for rect, rgb in pipe.execute():
                 if rect is None or rgb is None:
                     continue
-                x0, y0, x1, y1 = (int(v) for v in rect.decode().split(","))
-                tile = np.frombuffer(rgb, "<f4").reshape(y1 - y0, x1 - x0, 3)
-                out.append(((x0, y0, x1, y1), tile))
+                out.append(decode_tile(rect, rgb))
         return out
 
     def png(self, rid: str) -> bytes | None:
@@ -447,7 +378,7 @@ class RedisStore:
 
     # batches
     def batch_key(self, bid: str) -> str:
-        return f"{self.prefix}batch:{bid}"
+        return self.keys.batch(bid)
 
     def create_batch(self, bid: str, record: dict) -> None:
         self.redis.set(self.batch_key(bid), json.dumps(record), ex=self.ttl)
@@ -511,7 +442,7 @@ class _Accepted:
                 self._renders.pop(rid, None)
                 return None
         state, _ = entry
-        return dict(state, status="failed", tiles_done=0, finished=state.get("finished") or now,
+        return dict(state, status=Status.FAILED, tiles_done=0, finished=state.get("finished") or now,
                     error="Redis lost this render's state before it expired (a Redis restart without "
                           "persistence, or an eviction under maxmemory): render again, after uploading the "
                           "scene again if it is gone too; run Redis with appendonly yes and maxmemory-policy "

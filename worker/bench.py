@@ -47,7 +47,8 @@ def _wait(client, redis, rid: str, timeout: float = 1800) -> dict:
     the HTTP route, so that this process takes next to no CPU from the worker
     while it traces (a 2-core machine has none to spare)."""
     deadline = time.monotonic() + timeout
-    while redis.hget(f"adagrid:render:{rid}", "status") not in (b"done", b"failed", b"cancelled"):
+    state = client.app.state.store.render_key(rid)  # the service's key names (worker.protocol.RedisKeys)
+    while redis.hget(state, "status") not in (b"done", b"failed", b"cancelled"):
         if time.monotonic() > deadline:
             raise SystemExit(f"render {rid} did not finish in {timeout} s")
         time.sleep(0.05)
@@ -172,7 +173,8 @@ def main(argv=None) -> int:
                 for rep in range(1 + args.repeat):  # the first builds the structure and warms the worker
                     rid = client.post(f"/v1/scenes/{sid}/renders", json=body).json()["render_id"]
                     done = _wait(client, redis, rid)
-                    first, last = (float(v) for v in redis.hmget(f"adagrid:render:{rid}", "first_start", "last_progress"))
+                    first, last = (float(v) for v in redis.hmget(client.app.state.store.render_key(rid),
+                                                                      "first_start", "last_progress"))
                     n, trace = done["tiles_total"], done["timings"]["trace_s"]
                     bare = bare_trace()
                     if rep:

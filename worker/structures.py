@@ -1,6 +1,6 @@
 """The worker side of the structure cache.
 
-A warm worker keeps recently used structures in memory (``ByteLRU``) and
+A warm worker keeps recently used structures in memory (``worker.protocol.LRU``) and
 neither fetches nor deserializes them per tile.  On a miss it reads the
 serialized bytes from Redis (``core.accel.serialize``: header with version,
 dtype/shape table, checksum); a corrupt or foreign entry is dropped and
@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import logging
 import secrets
-import threading
 import time
-from collections import OrderedDict
+
+from worker.protocol import LRU
 
 log = logging.getLogger("adagrid.worker")
 
@@ -73,39 +73,6 @@ _POLL_S = 0.05  #: how often a waiting worker looks for the structure another bu
 WATCH_S = 0.2  #: a build reads its render's status at most this often (one HGET)
 
 
-class ByteLRU:
-    """Least recently used cache holding at most ``max_bytes`` (by ``nbytes_of``),
-    always keeping the newest entry."""
-
-    def __init__(self, max_bytes: int, nbytes_of=lambda v: 1):
-        self.max_bytes = int(max_bytes)
-        self.nbytes_of = nbytes_of
-        self._lock = threading.Lock()
-        self._entries: OrderedDict = OrderedDict()
-
-    def get(self, key):
-        with self._lock:
-            v = self._entries.get(key)
-            if v is not None:
-                self._entries.move_to_end(key)
-            return v
-
-    def put(self, key, value) -> None:
-        with self._lock:
-            self._entries[key] = value
-            self._entries.move_to_end(key)
-            total = sum(self.nbytes_of(v) for v in self._entries.values())
-            while total > self.max_bytes and len(self._entries) > 1:
-                _, old = self._entries.popitem(last=False)
-                total -= self.nbytes_of(old)
-
-    def __contains__(self, key) -> bool:
-        return key in self._entries
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-
 def render_gone(redis, state_key: str, live, every_s: float = WATCH_S):
     """A ``cancelled`` callable for core's build_accel: true once the render's
     status (field ``status`` of hash ``state_key``) is not one of ``live``
@@ -136,7 +103,7 @@ def record_owner(redis, spec: dict, build_s: float | None = None, client=None):
                   client=client)
 
 
-def fetch_or_build(redis, spec: dict, scene, cache: ByteLRU, leases, on_build=None, live=None, on_store=None,
+def fetch_or_build(redis, spec: dict, scene, cache: LRU, leases, on_build=None, live=None, on_store=None,
                    stopping=None):
     """The structure of ``spec`` -> ``(structure, built, build_s)``.
 

@@ -2,14 +2,17 @@
 
 The service enqueues them by dotted path (``worker.tasks.trace_tiles``) with
 JSON arguments (RQ's JSONSerializer; nothing pickled in Redis).  A job's only
-argument is the render's job spec key; the spec, written once by the
-service, holds every Redis key name the job touches (``spec["keys"]``) and
-the render's camera, options and accel.  This package derives no key names:
-the layout is the service's (documented in service/store.py and
-service/queue.py), so the two packages share no code.
+argument is the render's job spec key; the spec (worker.protocol.RenderSpec,
+written once by the service, checked for its version on read) holds every
+Redis key name the job touches (``spec["keys"]``) and the render's camera,
+options and accel.  This package derives no key names; what it shares with
+the service -- statuses, the status script, key layout, spec, job options,
+tile encoding, camera and metrics fields -- is worker.protocol, the one
+module of worker the service imports.
 
 A tile result is the hash ``keys["tile"] + str(i)``: ``rgb`` float32
-little-endian C-order (h, w, 3) bytes, ``stats`` JSON, ``rect`` "x0,y0,x1,y1".
+little-endian C-order (h, w, 3) bytes, ``stats`` JSON, ``rect`` "x0,y0,x1,y1"
+(worker.protocol.encode_tile).
 
 Jobs run in the worker process itself (``adagrid worker`` uses RQ's
 SimpleWorker), so the process-wide state below -- parsed specs and scenes,
@@ -18,14 +21,13 @@ and the in-memory structure LRU -- stays warm from job to job.
 
 from __future__ import annotations
 
-import bisect
 import json
 import logging
 import os
-import secrets
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 from rq import Queue, Retry, get_current_job
@@ -33,12 +35,12 @@ from rq.serializers import JSONSerializer
 
 from core.errors import AdagridError, Cancelled
 from worker.lease import LeaseKeeper
-from worker.structures import ByteLRU, fetch_or_build, record_owner
+from worker.protocol import (LIVE, LRU, STITCH_FUNC, TERMINAL, TRACE_FUNC, TRANSITION_LUA, SpecError, Status,
+                             build_fields, camera_from_dict, decode_tile, encode_tile, job_options, job_ttl_s,
+                             render_field, spec_from_json, tile_fields)
+from worker.structures import fetch_or_build, record_owner
 
 log = logging.getLogger("adagrid.worker")
-
-TERMINAL = ("done", "failed", "cancelled")
-LIVE = ("queued", "building", "tracing", "stitching")
 
 #: One round trip per batch of tiles (BATCH_LUA, atomic): store the results of
 #: the tiles just traced, count them done, and claim the next batch.
@@ -102,19 +104,6 @@ end
 return out
 """
 
-#: Atomic status change, the same script as service.store.TRANSITION_LUA:
-#: KEYS[1] render hash, ARGV[1] new status, ARGV[2:] statuses it may change from.
-TRANSITION_LUA = """
-local cur = redis.call('HGET', KEYS[1], 'status')
-for i = 2, #ARGV do
-  if cur == ARGV[i] then
-    redis.call('HSET', KEYS[1], 'status', ARGV[1])
-    return 1
-  end
-end
-return 0
-"""
-
 #: Set on a warm shutdown (the worker's first SIGTERM or SIGINT): a tracing
 #: slot stores the batch it traces, hands the tiles it claimed ahead back to
 #: the render's todo list and claims no more, so the worker exits within a
@@ -139,12 +128,12 @@ class WorkerState:
     """What a warm worker keeps between jobs."""
 
     def __init__(self, structure_bytes: int):
-        self.specs = ByteLRU(64)  # spec key -> spec dict
-        self.scenes = ByteLRU(4)  # scene id -> Scene
-        self.structures = ByteLRU(structure_bytes, lambda s: s.nbytes)
+        self.specs = LRU(64)  # spec key -> RenderSpec
+        self.scenes = LRU(4)  # scene id -> Scene
+        self.structures = LRU(structure_bytes, lambda s: s.nbytes)
         # Mean trace seconds per tile of the last slot, per structure and tile size,
         # so the next render of the scene starts with full batches.
-        self.tile_s = ByteLRU(256)
+        self.tile_s = LRU(256)
         self.leases = LeaseKeeper()
         # Batch results are written (and the next batch claimed) by this thread
         # while the next batch traces (the kernels release the GIL).
@@ -169,12 +158,14 @@ class WorkerState:
         return self._tracers
 
     def spec(self, redis, spec_key: str) -> dict | None:
+        """The render's spec, None once it expired; SpecError when it is of
+        another version (worker.protocol.spec_from_json)."""
         spec = self.specs.get(spec_key)
         if spec is None:
             raw = redis.get(spec_key)
             if raw is None:
                 return None
-            spec = json.loads(raw)
+            spec = spec_from_json(raw)
             self.specs.put(spec_key, spec)
         return spec
 
@@ -211,15 +202,41 @@ def _transition(redis, state_key: str, new: str, allowed, client=None) -> bool:
 
 def _fail(redis, spec: dict, reason: str) -> None:
     keys = spec["keys"]
-    if _transition(redis, keys["state"], "failed", LIVE):
+    if _transition(redis, keys["state"], Status.FAILED, LIVE):
         pipe = redis.pipeline(transaction=True)
         pipe.hset(keys["state"], mapping={"error": reason, "finished": time.time()})
-        _count(pipe, spec, {"renders:failed": 1})
+        _count(pipe, spec, {render_field(Status.FAILED): 1})
         pipe.execute()
     redis.srem(keys["active"], spec["render_id"])
 
 
-# -- metrics: the fields of the service's metrics hash (layout: service/metrics.py) --
+def _start_job(redis, spec_key: str) -> tuple[dict | None, dict | None]:
+    """``(spec, None)`` for a job that starts, its RQ record given a time to
+    live; ``(None, what the job returns)`` when the render expired or its
+    spec is another version's (``_refuse``)."""
+    try:
+        spec = STATE.spec(redis, spec_key)
+    except SpecError as err:
+        return None, _refuse(redis, err)
+    if spec is None:
+        return None, {"skipped": "the render expired"}
+    _own_record(redis, spec)
+    return spec, None
+
+
+def _refuse(redis, err: SpecError) -> dict:
+    """A job whose spec this worker cannot read (another version) fails its
+    render saying why, when the spec names the render's keys where this
+    worker looks for them; the job itself ends (a retry cannot help)."""
+    log.error("%s", err)
+    try:
+        _fail(redis, err.spec, str(err))
+    except (KeyError, TypeError, AttributeError):
+        log.error("the render of that spec cannot be marked failed: its keys are not where this worker looks")
+    return {"failed": str(err)}
+
+
+# -- metrics: the fields of the service's metrics hash (names: worker.protocol) ----
 def _count(client, spec: dict, fields: dict) -> None:
     """Add ``fields`` to the metrics hash on ``client`` (a pipeline, or Redis);
     nothing for a spec without ``metrics`` (counting is the service's choice)."""
@@ -233,33 +250,18 @@ def _tile_metrics(spec: dict, results: list) -> list:
     ``rays.total``), and their trace seconds' sum and buckets (the spec's bounds)."""
     if "metrics" not in spec or not results:
         return []
-    bounds = spec["metrics"]["tile_buckets"]
-    fields = {"tiles": len(results), "rays": sum(int(r[3]["rays"]["total"]) for r in results),
-              "tile_s:sum": sum(r[4] for r in results)}
-    for *_, seconds in results:
-        key = f"tile_s:{bisect.bisect_left(bounds, seconds)}"
-        fields[key] = fields.get(key, 0) + 1
+    fields = tile_fields([seconds for *_, seconds in results],
+                         sum(int(stats["rays"]["total"]) for _, _, _, stats, _ in results),
+                         spec["metrics"]["tile_buckets"])
     return [x for pair in fields.items() for x in pair]
 
 
 def _build_metrics(spec: dict, seconds: float) -> dict:
-    if "metrics" not in spec:
-        return {}
-    return {"builds": 1, "build_s:sum": seconds,
-            f"build_s:{bisect.bisect_left(spec['metrics']['build_buckets'], seconds)}": 1}
-
-
-def job_ttl_s(spec: dict) -> int:
-    """Time to live of a job record: a job runs at most ``job_timeout_s``,
-    and its record may stay ``result_ttl_s`` after that.  RQ persists a job's
-    record when a worker starts it and expires it only when the job ends, so
-    the record of a job whose worker was killed would live for ever without
-    the EXPIRE that ``_own_record`` sets at the job's start."""
-    return int(spec["job_timeout_s"]) + int(spec["result_ttl_s"])
+    return build_fields(seconds, spec["metrics"]["build_buckets"]) if "metrics" in spec else {}
 
 
 def _own_record(redis, spec: dict) -> None:
-    """Give the running job's RQ record a time to live (see ``job_ttl_s``)."""
+    """Give the running job's RQ record a time to live (worker.protocol.job_ttl_s)."""
     job = get_current_job()
     if job is not None:
         redis.expire(job.key, job_ttl_s(spec))
@@ -272,15 +274,8 @@ def _final_attempt() -> bool:
 
 def _enqueue(redis, spec: dict, unit: str, func: str, args: list) -> None:
     """Enqueue one of our own jobs with the options the service gives its jobs."""
-    attempts = int(spec["max_attempts"])
     queue = Queue(spec["queue"], connection=redis, serializer=JSONSerializer)
-    queue.enqueue_call(
-        func, args=args,
-        job_id=f"{spec['job_prefix']}{unit}-{secrets.token_hex(4)}",
-        timeout=int(spec["job_timeout_s"]), result_ttl=0, failure_ttl=int(spec["result_ttl_s"]), ttl=job_ttl_s(spec),
-        retry=Retry(max=attempts - 1) if attempts > 1 else None,
-        description=f"adagrid render {spec['render_id']} {unit}",
-    )
+    queue.enqueue_call(func, args=args, **job_options(spec, unit, Retry))
 
 
 def _start_units(redis, spec: dict, units: list[str]) -> None:
@@ -310,14 +305,6 @@ def _end_units_now(redis, spec: dict, units: list[str]) -> None:
 
 
 # -- jobs ------------------------------------------------------------------------
-def _camera(spec: dict):
-    from core.scene.model import Camera
-
-    c = spec["camera"]
-    return Camera(eye=tuple(c["eye"]), at=tuple(c["at"]), up=tuple(c["up"]), angle=float(c["angle"]),
-                  hither=float(c["hither"]), width=int(c["width"]), height=int(c["height"]))
-
-
 def batch_size(traced_s: float, traced_n: int, target_s: float) -> int:
     """Tiles to claim next: as many as trace in about ``target_s`` at the mean
     trace time of the tiles this slot has traced so far (1 before the first),
@@ -330,11 +317,28 @@ def batch_size(traced_s: float, traced_n: int, target_s: float) -> int:
     return max(1, min(MAX_BATCH, int(target_s * traced_n / traced_s)))
 
 
-def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool) -> tuple:
-    """Run BATCH_LUA: store ``results`` [(index, rect, rgb, stats, trace_s), ...]
-    and claim ``claim`` tiles, in one round trip.  Returns (tiles done,
-    status or None when the render expired, these results completed the set,
-    [claimed tile, ...]).  The claimed tiles' leases are renewed from here on,
+class TileResult(NamedTuple):
+    """One traced tile, as a batch stores it."""
+
+    index: int
+    rect: tuple  #: (x0, y0, x1, y1)
+    rgb: np.ndarray  #: float32 (y1 - y0, x1 - x0, 3)
+    stats: dict  #: core.render.stats
+    seconds: float  #: its trace time
+
+
+class Batch(NamedTuple):
+    """What one BATCH_LUA round trip answers."""
+
+    done: int  #: tiles of the render done
+    status: str | None  #: the render's status; None once the render expired
+    completed: bool  #: the results stored completed the set: the stitch is this slot's to enqueue
+    claimed: list[int]  #: the tiles claimed for this slot
+
+
+def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool) -> Batch:
+    """Run BATCH_LUA: store ``results`` (TileResult) and claim ``claim`` tiles,
+    in one round trip.  The claimed tiles' leases are renewed from here on,
     the stored tiles' no longer."""
     keys = spec["keys"]
     args = [keys["lease"], keys["tile"], name, max(1, int(spec["lease_s"] * 1000)), int(spec["result_ttl_s"]),
@@ -342,8 +346,7 @@ def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool
     counts = _tile_metrics(spec, results)
     args += [len(counts), *counts]
     for index, rect, rgb, stats, _ in results:
-        args += [index, "{},{},{},{}".format(*rect), np.ascontiguousarray(rgb, dtype="<f4").tobytes(),
-                 json.dumps(stats)]
+        args += [index, *encode_tile(rect, rgb), json.dumps(stats)]
     names = [keys["state"], keys["todo"], keys["running"], keys["done"]] + ([keys["metrics"]] if counts else [])
     out = script(keys=names, args=args)
     for index, *_ in results:
@@ -352,8 +355,128 @@ def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool
     for t in claimed:
         STATE.leases.hold_forever(script.registered_client, f"{keys['lease']}{t}", spec["lease_s"])
     if int(out[0]) < 0:
-        return 0, None, False, []
-    return int(out[0]), out[1].decode(), bool(out[2]), claimed
+        return Batch(0, None, False, [])
+    return Batch(int(out[0]), out[1].decode(), bool(out[2]), claimed)
+
+
+class _Slot:
+    """One tracing slot of a render (``trace_tiles``), step by step:
+    ``claim_first`` the first batch, ``prepare`` the scene and structure,
+    ``run`` batch after batch (``step``), ``give_back`` what an error leaves
+    claimed, ``close``.
+
+    A slot holds the batch it traces (``current``) and the write of the
+    previous batch's results, which also claims the next batch (``ahead``, a
+    future on the worker's result thread)."""
+
+    def __init__(self, redis, spec: dict):
+        self.redis, self.spec = redis, spec
+        self.keys = spec["keys"]
+        self.name = _worker_name()
+        self.script = redis.register_script(BATCH_LUA)
+        self.pool = STATE.tracers()
+        # A batch's tiles trace on the pool's threads at once: about batch_s of
+        # wall time is batch_s of trace time on each.
+        self.target_s = float(spec.get("batch_s", DEFAULT_BATCH_S)) * STATE.trace_threads
+        self.seen = f"{self.keys['structure']}:{spec['tile_size']}"  #: STATE.tile_s's key
+        self.traced: list[int] = []
+        self.traced_s = 0.0
+        self.status: str | None = None  #: the render's, as the last batch write read it
+        self.current: list[int] = []
+        self.ahead = None
+        self.stitch_now = False
+        self._first = 1
+
+    def claim_first(self) -> str | None:
+        """Claim the first batch (sized from the tile time this worker measured on
+        the same structure and tile size, else 1 tile); why the slot has nothing
+        to do, or None."""
+        mean = STATE.tile_s.get(self.seen)
+        self._first = batch_size(mean or 0.0, 0 if mean is None else 1, self.target_s)
+        first = _batch(self.script, self.spec, self.name, [], self._first, False)
+        self.status, self.current = first.status, first.claimed
+        if first.status is None or first.status in TERMINAL:
+            return "render finished"
+        return None if first.claimed else "no tiles left"
+
+    def prepare(self) -> None:
+        """The scene and structure (this worker's memory, else Redis, else built
+        once under the lock), camera, options and tiles; then the first
+        look-ahead claim, which also moves the render to "tracing"."""
+        from core.render.options import RenderOptions
+        from core.render.tiles import render_tile, tile_rects
+
+        self._render_tile = render_tile
+        redis, spec, keys = self.redis, self.spec, self.keys
+        self.scene = STATE.scene(redis, spec)
+        self.structure, built, _ = fetch_or_build(
+            redis, spec, self.scene, STATE.structures, STATE.leases,
+            on_build=lambda: _transition(redis, keys["state"], Status.BUILDING, (Status.QUEUED,)),
+            live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
+            stopping=STOPPING,  # and so does a warm shutdown (SIGTERM): another worker builds
+            on_store=lambda pipe, seconds: (record_owner(redis, spec, seconds, client=pipe),
+                                            _count(pipe, spec, _build_metrics(spec, seconds))),
+        )
+        if not built:  # a build recorded its render's cache facts as it stored the structure
+            record_owner(redis, spec)
+        self.camera, self.options = camera_from_dict(spec["camera"]), RenderOptions.from_dict(spec["options"])
+        self.rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
+        self.ahead = STATE.writer.submit(_batch, self.script, spec, self.name, [], self._first, True)
+
+    def trace_one(self, index: int, ahead=None) -> TileResult | None:
+        """Tile ``index``; None when the write ``ahead`` reports the render
+        cancelled or failed meanwhile (trace no more of this batch)."""
+        if _stopped(ahead):
+            return None
+        x0, y0, x1, y1 = self.rects[index]
+        t0 = time.perf_counter()
+        rgb, stats = self._render_tile(self.scene, self.structure, self.camera, x0, y0, x1, y1, self.options)
+        return TileResult(index, self.rects[index], rgb, stats, time.perf_counter() - t0)
+
+    def run(self) -> None:
+        while self.current or self.ahead is not None:
+            self.step()
+
+    def step(self) -> None:
+        """Trace the current batch while the previous one's write runs; then
+        write this one's results (claiming the next batch) on the result thread."""
+        redis, spec, current, ahead = self.redis, self.spec, self.current, self.ahead
+        if STATE.trace_threads == 1:  # no hand-over to a pool thread per tile (~0.1 ms)
+            done = [self.trace_one(i, ahead) for i in current]
+        else:
+            done = [f.result() for f in [self.pool.submit(self.trace_one, i, ahead) for i in current]]
+        results = [r for r in done if r is not None]
+        for r in results:
+            self.traced.append(r.index)
+            self.traced_s += r.seconds
+        untraced, nxt = [i for i, r in zip(current, done) if r is None], []
+        if ahead is not None:  # the previous batch's write: done while this batch traced
+            written = ahead.result()
+            self.ahead = None
+            self.status, nxt = written.status, written.claimed
+            self.stitch_now |= written.completed
+        if untraced:
+            _end_units_now(redis, spec, [str(t) for t in untraced])
+        if results:
+            live = self.status in LIVE and not STOPPING.is_set()
+            claim = batch_size(self.traced_s, len(self.traced), self.target_s) if live else 0
+            self.ahead = STATE.writer.submit(_batch, self.script, spec, self.name, results, claim, True)
+        if STOPPING.is_set() and nxt:  # a warm shutdown: the claimed-ahead batch goes back
+            _settle(self.ahead)  # (once the results in flight are stored: only unstored tiles go back)
+            _abandon(redis, spec, nxt)
+            nxt = []
+        self.current = nxt
+
+    def give_back(self) -> None:
+        """After an error: wait for the write in flight, then give the claimed,
+        unstored tiles back to ``todo``."""
+        _settle(self.ahead)
+        _abandon(self.redis, self.spec, self.current)
+
+    def close(self) -> None:
+        STATE.leases.release_prefix(self.keys["lease"])
+        if self.traced:
+            STATE.tile_s.put(self.seen, self.traced_s / len(self.traced))
 
 
 def trace_tiles(spec_key: str) -> dict:
@@ -369,111 +492,52 @@ def trace_tiles(spec_key: str) -> dict:
     ones from the tile time this worker measured on the same structure and
     tile size, else 1 tile), so progress and cancellation are seen every
     batch.  The worker whose batch completes the set enqueues the stitch."""
-    from core.render.options import RenderOptions
-    from core.render.tiles import render_tile as trace_tile
-    from core.render.tiles import tile_rects
-
     redis = _redis()
-    spec = STATE.spec(redis, spec_key)
+    spec, ended = _start_job(redis, spec_key)
     if spec is None:
-        return {"skipped": "the render expired"}
-    _own_record(redis, spec)
-    keys = spec["keys"]
-    name = _worker_name()
-    script = redis.register_script(BATCH_LUA)
-    pool = STATE.tracers()
-    # A batch's tiles trace on the pool's threads at once: about batch_s of
-    # wall time is batch_s of trace time on each.
-    target_s = float(spec.get("batch_s", DEFAULT_BATCH_S)) * STATE.trace_threads
-    seen = f"{keys['structure']}:{spec['tile_size']}"
-    mean = STATE.tile_s.get(seen)
-    first = batch_size(mean or 0.0, 0 if mean is None else 1, target_s)
-    _, status, _, current = _batch(script, spec, name, [], first, False)
-    if status is None or status in TERMINAL:
-        return {"skipped": "render finished"}
-    if not current:
-        return {"skipped": "no tiles left"}
-    traced, traced_s, stitch_now, ahead = [], 0.0, False, None
+        return ended
+    slot = _Slot(redis, spec)
+    skipped = slot.claim_first()
+    if skipped:
+        return {"skipped": skipped}
     try:
-        # Structure: this worker's memory, else Redis, else built once under the lock.
-        scene = STATE.scene(redis, spec)
-        structure, built, build_s = fetch_or_build(
-            redis, spec, scene, STATE.structures, STATE.leases,
-            on_build=lambda: _transition(redis, keys["state"], "building", ("queued",)),
-            live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
-            stopping=STOPPING,  # and so does a warm shutdown (SIGTERM): another worker builds
-            on_store=lambda pipe, seconds: (record_owner(redis, spec, seconds, client=pipe),
-                                            _count(pipe, spec, _build_metrics(spec, seconds))),
-        )
-        if not built:  # a build recorded its render's cache facts as it stored the structure
-            record_owner(redis, spec)
-        camera, options = _camera(spec), RenderOptions.from_dict(spec["options"])
-        rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
-        # The first look-ahead claim also moves the render to "tracing".
-        ahead = STATE.writer.submit(_batch, script, spec, name, [], first, True)
+        slot.prepare()
+        slot.run()
+    except BaseException as err:
+        slot.give_back()
+        outcome = _slot_stopped(redis, spec, err)
+        if outcome is None:
+            raise
+        return outcome
+    finally:
+        slot.close()
+    if slot.stitch_now:
+        _enqueue(redis, spec, "stitch", STITCH_FUNC, [spec_key])
+    return {"tiles": slot.traced}
 
-        def trace_one(index: int, ahead=None):
-            if _stopped(ahead):  # cancelled or failed meanwhile: trace no more of this batch
-                return None
-            x0, y0, x1, y1 = rects[index]
-            t0 = time.perf_counter()
-            rgb, stats = trace_tile(scene, structure, camera, x0, y0, x1, y1, options)
-            return index, rects[index], rgb, stats, time.perf_counter() - t0
 
-        while current or ahead is not None:
-            if STATE.trace_threads == 1:  # no hand-over to a pool thread per tile (~0.1 ms)
-                done = [trace_one(i, ahead) for i in current]
-            else:
-                done = [f.result() for f in [pool.submit(trace_one, i, ahead) for i in current]]
-            results = [r for r in done if r is not None]
-            for r in results:
-                traced.append(r[0])
-                traced_s += r[4]
-            untraced, nxt = [i for i, r in zip(current, done) if r is None], []
-            if ahead is not None:  # the previous batch's write: done while this batch traced
-                _, status, completed, nxt = ahead.result()
-                ahead = None
-                stitch_now |= completed
-            if untraced:
-                _end_units_now(redis, spec, [str(t) for t in untraced])
-            if results:
-                claim = batch_size(traced_s, len(traced), target_s) if status in LIVE and not STOPPING.is_set() else 0
-                ahead = STATE.writer.submit(_batch, script, spec, name, results, claim, True)
-            if STOPPING.is_set() and nxt:  # a warm shutdown: the claimed-ahead batch goes back
-                _settle(ahead)  # (once the results in flight are stored: only unstored tiles go back)
-                _abandon(redis, spec, nxt)
-                nxt = []
-            current = nxt
-    except Cancelled as err:  # the render stopped wanting the structure: stop, not a failure
-        _settle(ahead)
-        _abandon(redis, spec, current)
+def _slot_stopped(redis, spec: dict, err: BaseException) -> dict | None:
+    """What a slot stopped by ``err`` returns, its claimed tiles given back:
+    the render no longer wanting the structure (Cancelled) is a stop, not a
+    failure; the user's input (AdagridError) fails the render, as retrying
+    cannot help; anything else fails it on the job's last attempt and is
+    raised again (None) for RQ to retry."""
+    if isinstance(err, Cancelled):
         log.info("render %s: %s", spec["render_id"], err)
         return {"skipped": str(err)}
-    except AdagridError as err:  # the user's input: retrying cannot help
-        _settle(ahead)
-        _abandon(redis, spec, current)
+    if isinstance(err, AdagridError):
         _fail(redis, spec, str(err))
         return {"failed": str(err)}
-    except BaseException as err:
-        _settle(ahead)
-        _abandon(redis, spec, current)
-        if _final_attempt() and not isinstance(err, (KeyboardInterrupt, SystemExit)):
-            _fail(redis, spec, f"tracing failed on its last attempt: {type(err).__name__}: {err}")
-        raise
-    finally:
-        STATE.leases.release_prefix(keys["lease"])
-        if traced:
-            STATE.tile_s.put(seen, traced_s / len(traced))
-    if stitch_now:
-        _enqueue(redis, spec, "stitch", "worker.tasks.stitch", [spec_key])
-    return {"tiles": traced}
+    if _final_attempt() and not isinstance(err, (KeyboardInterrupt, SystemExit)):
+        _fail(redis, spec, f"tracing failed on its last attempt: {type(err).__name__}: {err}")
+    return None
 
 
 def _stopped(future) -> bool:
     """A finished batch write reports the render cancelled, failed or expired."""
     if future is None or not future.done() or future.exception() is not None:
         return False
-    return future.result()[1] not in LIVE
+    return future.result().status not in LIVE
 
 
 def _settle(future) -> None:
@@ -504,49 +568,64 @@ def _abandon(redis, spec: dict, tiles) -> None:
         pipe.execute()
 
 
+class _StoredTiles:
+    """The stored results of a render's ``n`` tiles, read ``_PIPELINE_TILES``
+    per round trip.  Iterating yields ``(rect, rgb)`` for stitch_tiles while
+    it sums the tiles' statistics (``stats``, in tile order), counts tiles per
+    worker (``by``) and notes the tiles without a result (``missing``)."""
+
+    def __init__(self, redis, keys: dict, n: int):
+        self.redis, self.keys, self.n = redis, keys, n
+        self.stats, self.missing, self.by = None, [], {}
+
+    def __iter__(self):
+        from core.render.stats import merge_stats
+
+        for start in range(0, self.n, _PIPELINE_TILES):
+            pipe = self.redis.pipeline(transaction=False)
+            for i in range(start, min(self.n, start + _PIPELINE_TILES)):
+                pipe.hmget(f"{self.keys['tile']}{i}", "rect", "rgb", "stats", "by")
+            for i, (rect, rgb, tile_stats, who) in enumerate(pipe.execute(), start):
+                if rect is None or rgb is None or tile_stats is None:
+                    self.missing.append(i)
+                    continue
+                who = who.decode() if who else "?"
+                self.by[who] = self.by.get(who, 0) + 1
+                tile_stats = json.loads(tile_stats)
+                self.stats = tile_stats if self.stats is None else merge_stats(self.stats, tile_stats)
+                yield decode_tile(rect, rgb)
+
+
 def stitch(spec_key: str) -> dict:
     """Assemble the PNG and the summed statistics once every tile has a result.
 
     A tile whose result is missing (expired, evicted) is marked not done and
     enqueued again; its completion enqueues the stitch anew."""
     from core.render.image import png_bytes
-    from core.render.stats import merge_stats
+    from core.render.tiles import stitch_tiles
 
     redis = _redis()
-    spec = STATE.spec(redis, spec_key)
+    spec, ended = _start_job(redis, spec_key)
     if spec is None:
-        return {"skipped": "the render expired"}
-    _own_record(redis, spec)
+        return ended
     keys, rid = spec["keys"], spec["render_id"]
-    if not _transition(redis, keys["state"], "stitching", ("tracing", "queued", "building", "stitching")):
+    if not _transition(redis, keys["state"], Status.STITCHING,
+                       (Status.TRACING, Status.QUEUED, Status.BUILDING, Status.STITCHING)):
         return {"skipped": "render finished"}
     _start_units(redis, spec, ["stitch"])
     try:
         with STATE.leases.hold(redis, f"{keys['lease']}stitch", spec["lease_s"]):
             t0 = time.perf_counter()
             n = int(spec["tiles"])
-            image = np.zeros((int(spec["height"]), int(spec["width"]), 3), np.float32)
-            stats, missing, by = None, [], {}
-            for start in range(0, n, _PIPELINE_TILES):
-                pipe = redis.pipeline(transaction=False)
-                for i in range(start, min(n, start + _PIPELINE_TILES)):
-                    pipe.hmget(f"{keys['tile']}{i}", "rect", "rgb", "stats", "by")
-                for i, (rect, rgb, tile_stats, who) in enumerate(pipe.execute(), start):
-                    if rect is None or rgb is None or tile_stats is None:
-                        missing.append(i)
-                        continue
-                    x0, y0, x1, y1 = (int(v) for v in rect.decode().split(","))
-                    image[y0:y1, x0:x1] = np.frombuffer(rgb, "<f4").reshape(y1 - y0, x1 - x0, 3)
-                    who = who.decode() if who else "?"
-                    by[who] = by.get(who, 0) + 1
-                    tile_stats = json.loads(tile_stats)
-                    stats = tile_stats if stats is None else merge_stats(stats, tile_stats)
+            stored = _StoredTiles(redis, keys, n)
+            image = stitch_tiles(int(spec["width"]), int(spec["height"]), stored)
+            missing = stored.missing
             if missing:
                 log.warning("render %s: tiles %s have no result; re-running them", rid, missing[:16])
                 redis.srem(keys["done"], *missing)
-                _transition(redis, keys["state"], "tracing", ("stitching",))
+                _transition(redis, keys["state"], Status.TRACING, (Status.STITCHING,))
                 redis.rpush(keys["todo"], *missing)
-                _enqueue(redis, spec, "slot", "worker.tasks.trace_tiles", [spec_key])
+                _enqueue(redis, spec, "slot", TRACE_FUNC, [spec_key])
                 _end_units_now(redis, spec, ["stitch"])
                 return {"missing": missing}
             png = png_bytes(image)
@@ -554,19 +633,18 @@ def stitch(spec_key: str) -> dict:
             ttl = int(spec["result_ttl_s"])
             pipe = redis.pipeline(transaction=True)
             pipe.set(keys["png"], png, ex=ttl)
-            pipe.hset(keys["state"], mapping={"stats": json.dumps(stats), "workers": json.dumps(by), "stitch_s": stitch_s,
-                                              "finished": time.time()})
-            _transition(redis, keys["state"], "done", ("stitching",), client=pipe)
+            pipe.hset(keys["state"], mapping={"stats": json.dumps(stored.stats), "workers": json.dumps(stored.by),
+                                              "stitch_s": stitch_s, "finished": time.time()})
+            _transition(redis, keys["state"], Status.DONE, (Status.STITCHING,), client=pipe)
             for start in range(0, n, 1000):
                 pipe.delete(*(f"{keys['tile']}{i}" for i in range(start, min(n, start + 1000))))
             pipe.srem(keys["active"], rid)
             _end_units(pipe, spec, ["stitch"])
             if pipe.execute()[2]:  # this stitch made it done (not a cancel meanwhile, nor a twin stitch)
-                _count(redis, spec, {"renders:done": 1})
+                _count(redis, spec, {render_field(Status.DONE): 1})
     except BaseException as err:
         _end_units_now(redis, spec, ["stitch"])
         if _final_attempt() and not isinstance(err, (KeyboardInterrupt, SystemExit)):
             _fail(redis, spec, f"stitching failed on its last attempt: {type(err).__name__}: {err}")
         raise
     return {"stitched": n, "stitch_s": stitch_s}
-

@@ -103,6 +103,18 @@ def tile_rects(width: int, height: int, tile: int):
     ]
 
 
+def stitch_tiles(width: int, height: int, tiles, out: np.ndarray | None = None) -> np.ndarray:
+    """Place ``tiles``, an iterable of ``(rect, rgb)`` -- rect (x0, y0, x1, y1),
+    rgb float32 (y1 - y0, x1 - x0, 3) -- into ``out``, or a new float32
+    (height, width, 3) image of zeros, and return it; pixels no tile covers
+    keep their value.  The one place tiles become an image: sampled renders
+    here, the service's executor and partial images, and the workers' stitch."""
+    image = np.zeros((height, width, 3), np.float32) if out is None else out
+    for (x0, y0, x1, y1), rgb in tiles:
+        image[y0:y1, x0:x1] = rgb
+    return image
+
+
 @contextmanager
 def num_threads(threads: int | None):
     """Run the body with numba's thread count set to ``threads`` (None: unchanged)."""
@@ -159,7 +171,7 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
             for x0, y0, x1, y1 in rects:
                 if sampled:
                     rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
-                    image[y0:y1, x0:x1] = rgb
+                    stitch_tiles(cf.width, cf.height, [((x0, y0, x1, y1), rgb)], out=image)
                 else:  # a band of whole rows: a contiguous slice of the image
                     s = stats_dict(_trace_rect(scene, structure, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
                 stats = merge_stats(stats, s)

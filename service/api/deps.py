@@ -4,22 +4,52 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from typing import Annotated
+from typing import Annotated, Protocol
 
 from fastapi import Depends, Header, HTTPException, Request
 
+from service.plan import RenderPlan
 from service.settings import Settings
+
+
+class Store(Protocol):
+    """What the routes ask of a store (service.store.MemoryStore, RedisStore)."""
+
+    def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool: ...
+    def scene_meta(self, owner: str, sid: str, touch: bool = False) -> dict | None: ...
+    def delete_scene(self, owner: str, sid: str) -> bool: ...
+    def render_state(self, owner: str | None, rid: str) -> dict | None: ...
+    def png(self, rid: str) -> bytes | None: ...
+    def partial_tiles(self, rid: str) -> list[tuple]: ...
+    def create_batch(self, bid: str, record: dict) -> None: ...
+    def batch(self, owner: str, bid: str) -> dict | None: ...
+    def ping(self) -> dict: ...
+
+
+class Executor(Protocol):
+    """What the app and routes ask of an executor (service.executor.EmbeddedExecutor,
+    service.queue.RQExecutor)."""
+
+    mode: str  #: "embedded" or "redis"
+    metrics: object  #: service.metrics.MemoryMetrics or RedisMetrics
+
+    def start(self) -> None: ...
+    def close(self) -> None: ...
+    def submit(self, rid: str, scene_id: str, plan: RenderPlan, state: dict) -> None: ...
+    def cancel(self, rid: str) -> bool: ...
+    def health(self) -> dict: ...
+    def waiting_tiles(self) -> int: ...
 
 
 def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request):
+def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_executor(request: Request):
+def get_executor(request: Request) -> Executor:
     return request.app.state.executor
 
 
@@ -37,6 +67,6 @@ def get_owner(settings: Annotated[Settings, Depends(get_settings)],
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-StoreDep = Annotated[object, Depends(get_store)]
-ExecutorDep = Annotated[object, Depends(get_executor)]
+StoreDep = Annotated[Store, Depends(get_store)]
+ExecutorDep = Annotated[Executor, Depends(get_executor)]
 OwnerDep = Annotated[str, Depends(get_owner)]

@@ -14,7 +14,8 @@ from core.scene.io import load_scene_bytes
 from tests.service.conftest import SCENE
 from tests.worker.conftest import RUN_PREFIX, _redis_or_skip, drop_keys
 from worker.lease import LeaseKeeper
-from worker.structures import ByteLRU, fetch_or_build
+from worker.protocol import LRU
+from worker.structures import fetch_or_build
 
 STRUCT = f"{RUN_PREFIX}struct"  #: this run's structure key
 
@@ -45,7 +46,7 @@ def test_concurrent_workers_build_once_and_share_the_bytes(env):
 
     def worker():  # each thread plays a worker with its own memory cache
         barrier.wait()
-        results.append(fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper()))
+        results.append(fetch_or_build(redis, spec, scene, LRU(2**30, lambda s: s.nbytes), LeaseKeeper()))
 
     threads = [threading.Thread(target=worker) for _ in range(4)]
     [t.start() for t in threads]
@@ -59,7 +60,7 @@ def test_concurrent_workers_build_once_and_share_the_bytes(env):
 
 def test_warm_worker_answers_from_memory_without_redis(env, monkeypatch):
     redis, scene, spec, builds = env
-    cache = ByteLRU(2**30, lambda s: s.nbytes)
+    cache = LRU(2**30, lambda s: s.nbytes)
     first, built, _ = fetch_or_build(redis, spec, scene, cache, LeaseKeeper())
     assert built
 
@@ -75,7 +76,7 @@ def test_warm_worker_answers_from_memory_without_redis(env, monkeypatch):
 def test_corrupt_entry_is_dropped_and_rebuilt(env, blob):
     redis, scene, spec, builds = env
     redis.set(STRUCT, blob)
-    s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
+    s, built, _ = fetch_or_build(redis, spec, scene, LRU(2**30, lambda s: s.nbytes), LeaseKeeper())
     assert built and len(builds) == 1 and s.kind == "regular"
     assert structure_from_bytes(redis.get(STRUCT)).scene_hash == spec["content_hash"]
 
@@ -90,6 +91,6 @@ def test_an_entry_built_with_other_parameters_is_rebuilt(env):
     other = build(scene, "regular", **{**spec["params"], "max_cells": spec["params"]["max_cells"] + 1})
     redis.set(STRUCT, structure_to_bytes(other))
     before = len(builds)
-    s, built, _ = fetch_or_build(redis, spec, scene, ByteLRU(2**30, lambda s: s.nbytes), LeaseKeeper())
+    s, built, _ = fetch_or_build(redis, spec, scene, LRU(2**30, lambda s: s.nbytes), LeaseKeeper())
     assert built and len(builds) == before + 1 and s.params == spec["params"]
     assert structure_from_bytes(redis.get(STRUCT)).params == spec["params"]

@@ -9,8 +9,9 @@ from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import ExecutorDep, OwnerDep, SettingsDep, StoreDep
 from service.plan import initial_state, plan_render
-from service.schemas import TERMINAL, ErrorPublic, RenderCreate, RenderPublic
-from service.store import assemble, render_public
+from service.schemas import ErrorPublic, RenderCreate, RenderPublic
+from service.store import render_public
+from worker.protocol import TERMINAL, Status
 
 router = APIRouter(prefix="/v1", tags=["renders"])
 _ERRORS = {404: {"model": ErrorPublic}, 422: {"model": ErrorPublic}}
@@ -48,7 +49,7 @@ def get_render(render_id: str, owner: OwnerDep, store: StoreDep) -> RenderPublic
 async def get_image(render_id: str, owner: OwnerDep, store: StoreDep, partial: bool = False) -> Response:
     """The stitched PNG once the render is done; ``?partial=1`` gives the tiles finished so far."""
     state = _state(store, owner, render_id)
-    png = store.png(render_id) if state["status"] == "done" else None
+    png = store.png(render_id) if state["status"] == Status.DONE else None
     if png is None:
         if not partial:
             raise HTTPException(404, f"render {render_id} is {state['status']}, not done: "
@@ -59,8 +60,9 @@ async def get_image(render_id: str, owner: OwnerDep, store: StoreDep, partial: b
 
 def _partial_png(store, render_id: str, state: dict) -> bytes:
     from core.render.image import png_bytes
+    from core.render.tiles import stitch_tiles
 
-    image = assemble(state["width"], state["height"], store.partial_tiles(render_id))
+    image = stitch_tiles(state["width"], state["height"], store.partial_tiles(render_id))
     return png_bytes(np.ascontiguousarray(image))
 
 
