@@ -22,10 +22,8 @@ from numba import njit
 
 from core._jit import JIT
 from core.accel._merge import half_area
+from core.accel._robust import EPS_COORD, EPS_EXTENT, EPS_FLOOR
 from core.accel._grid_build import (
-    EPS_COORD,
-    EPS_EXTENT,
-    EPS_FLOOR,
     MAX_REFS_PER_ITEM,
     THIN,
     _fill_kernel,

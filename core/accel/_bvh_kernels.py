@@ -1,9 +1,11 @@
-"""BVH kernels: the binned-SAH build and the nearest-hit / any-hit traversals.
+"""BVH kernels: the binned-SAH build and the traversal (nearest hit, or any
+hit with its ``shadow`` flag).
 
 The encoding they produce and read is core.accel.layout's (node_box,
 node_info, node_prims; depth-first, left child next, node 0 the root).  The
 facade is core.accel.bvh; the shared dispatch core.accel._traverse calls
-``bvh_closest`` / ``bvh_any`` for accels of kind KIND_BVH.
+``bvh_traverse`` for accels of kind KIND_BVH.  The box test and the successor
+function are core.accel._robust's, as for every structure.
 """
 
 from __future__ import annotations
@@ -12,25 +14,14 @@ import numpy as np
 from numba import njit
 
 from core._jit import INLINE, JIT
-from core.accel._prims import hit_prim_pre, woop_setup
-from core.accel.layout import (
-    STAT_QUERIES,
-    STAT_STEPS,
-    STAT_TESTS_CONE,
-    STAT_TESTS_SPHERE,
-    STAT_TESTS_TRI,
-)
+from core.accel._prims import hit_prim_pre, prim_kind, woop_setup
+from core.accel._robust import next_up, slab
+from core.accel.layout import STAT_QUERIES, STAT_STEPS, STAT_TESTS_TRI
 
 #: A node with more primitives than this is split even where the SAH prefers a
 #: leaf (pbrt-v3's cap), so heavily overlapping clusters cannot make one leaf of
 #: thousands.
 MAX_LEAF = 255
-
-#: Relative widening of every slab interval, in units of t.  pbrt-v3 uses
-#: 2 * gamma(3) ~ 7e-16 for the rounding of the slab arithmetic alone; we take
-#: more because hit_prim's own t carries a few ulps of error too, and a box
-#: test must never reject a ray that hit_prim would accept.
-T_WIDEN = 1e-12
 
 
 # ---------------------------------------------------------------------------
@@ -261,69 +252,11 @@ def build_kernel(bounds, leaf_size, bins, traversal_cost, depth_limit):
 
 
 @njit(**INLINE)
-def _box_interval(node_box, node, ox, oy, oz, ix, iy, iz, neg_x, neg_y, neg_z):
-    """Slab interval (tnear, tfar) of the ray against a node box, widened by
-    T_WIDEN; tnear > tfar is a miss.
-
-    Each slab's near plane is picked by the sign of the inverse direction, not
-    by comparing the two t values: with a zero direction component and the
-    origin exactly on a plane, one t is 0 * inf = NaN, and NaN-ignoring
-    comparisons then leave the interval open on that axis (the ray lies in the
-    closed slab) instead of losing it.
-    """
-    if neg_x:
-        t0 = (node_box[node, 3] - ox) * ix
-        t1 = (node_box[node, 0] - ox) * ix
-    else:
-        t0 = (node_box[node, 0] - ox) * ix
-        t1 = (node_box[node, 3] - ox) * ix
-    tn = -np.inf
-    tf = np.inf
-    if t0 > tn:
-        tn = t0
-    if t1 < tf:
-        tf = t1
-    if neg_y:
-        t0 = (node_box[node, 4] - oy) * iy
-        t1 = (node_box[node, 1] - oy) * iy
-    else:
-        t0 = (node_box[node, 1] - oy) * iy
-        t1 = (node_box[node, 4] - oy) * iy
-    if t0 > tn:
-        tn = t0
-    if t1 < tf:
-        tf = t1
-    if neg_z:
-        t0 = (node_box[node, 5] - oz) * iz
-        t1 = (node_box[node, 2] - oz) * iz
-    else:
-        t0 = (node_box[node, 2] - oz) * iz
-        t1 = (node_box[node, 5] - oz) * iz
-    if t0 > tn:
-        tn = t0
-    if t1 < tf:
-        tf = t1
-    # Widen by a relative margin; multiplying keeps +-inf as they are.
-    tn = tn * (1.0 - T_WIDEN) if tn > 0.0 else tn * (1.0 + T_WIDEN)
-    tf = tf * (1.0 + T_WIDEN) if tf > 0.0 else tf * (1.0 - T_WIDEN)
-    return tn, tf
-
-
-@njit(**INLINE)
-def _count_test(counters, p, nt, nts):
-    if p < nt:
-        counters[STAT_TESTS_TRI] += 1
-    elif p < nts:
-        counters[STAT_TESTS_SPHERE] += 1
-    else:
-        counters[STAT_TESTS_CONE] += 1
-
-
-@njit(**INLINE)
-def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
+def bvh_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow):
     """Nearest hit in (tmin, tmax) through the BVH: (t float64, prim int64),
     (inf, -1) on a miss.  prim is the global primitive index; among hits at the
-    same t the smaller index wins, as in brute force.
+    same t the smaller index wins, as in brute force.  With ``shadow`` true it
+    returns at the first hit found (any hit, for shadow rays).
 
     The node stack is ``scratch.istack[:, 0]``; the build keeps every leaf at
     depth < STACK, which bounds the pushes.
@@ -335,8 +268,6 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     node_info = acc.node_info
     node_prims = acc.node_prims
     stack = scratch.istack
-    nt = geom.tri.shape[0]
-    nts = nt + geom.sph.shape[0]
     ix = 1.0 / dx
     iy = 1.0 / dy
     iz = 1.0 / dz
@@ -353,21 +284,23 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
         # -- Check ray against the node's box -------------------------------
         # best_t itself stays inside the interval: a primitive at the same t
         # with a smaller index must still be found.
-        tn, tf = _box_interval(node_box, node, ox, oy, oz, ix, iy, iz, neg_x, neg_y, neg_z)
-        if max(tn, tmin) <= min(tf, best_t):
+        ok, _, _ = slab(node_box, node, ox, oy, oz, ix, iy, iz, tmin, best_t)
+        if ok:
             counters[STAT_STEPS] += 1
             first = node_info[node, 0]
             if first >= 0:
                 # -- Leaf: test its primitives ----------------------------------
                 for j in range(first, first + node_info[node, 1]):
                     p = node_prims[j]
-                    _count_test(counters, p, nt, nts)
-                    # One ulp past best_t so that a tie reaches the index rule.
-                    limit = np.nextafter(best_t, np.inf) if best_p >= 0 else tmax
+                    counters[STAT_TESTS_TRI + prim_kind(geom, p)] += 1
+                    # Past best_t (inclusive) so that a tie reaches the index rule.
+                    limit = next_up(best_t) if best_p >= 0 else tmax
                     t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, limit)
                     if t < np.inf and (best_p < 0 or t < best_t or (t == best_t and p < best_p)):
                         best_t = t
                         best_p = p
+                        if shadow:
+                            return best_t, best_p
             else:
                 # -- Inner node: near child now, far child on the stack ---------
                 axis = node_info[node, 2]
@@ -387,56 +320,3 @@ def bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     if best_p < 0:
         return np.inf, -1
     return best_t, best_p
-
-
-@njit(**INLINE)
-def bvh_any(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
-    """True when any primitive is hit in (tmin, tmax) (shadow rays); stops at
-    the first hit found."""
-    counters = scratch.counters
-    counters[STAT_QUERIES] += 1
-    scratch.ray_id[0] += 1
-    node_box = acc.node_box
-    node_info = acc.node_info
-    node_prims = acc.node_prims
-    stack = scratch.istack
-    nt = geom.tri.shape[0]
-    nts = nt + geom.sph.shape[0]
-    ix = 1.0 / dx
-    iy = 1.0 / dy
-    iz = 1.0 / dz
-    neg_x = ix < 0.0
-    neg_y = iy < 0.0
-    neg_z = iz < 0.0
-    w = woop_setup(ox, oy, oz, dx, dy, dz)
-
-    sp = 0
-    node = 0
-    while True:
-        tn, tf = _box_interval(node_box, node, ox, oy, oz, ix, iy, iz, neg_x, neg_y, neg_z)
-        if max(tn, tmin) <= min(tf, tmax):
-            counters[STAT_STEPS] += 1
-            first = node_info[node, 0]
-            if first >= 0:
-                for j in range(first, first + node_info[node, 1]):
-                    p = node_prims[j]
-                    _count_test(counters, p, nt, nts)
-                    t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, tmax)
-                    if t < np.inf:
-                        return True
-            else:
-                axis = node_info[node, 2]
-                neg = neg_x if axis == 0 else (neg_y if axis == 1 else neg_z)
-                if neg:
-                    stack[sp, 0] = node + 1
-                    node = node_info[node, 1]
-                else:
-                    stack[sp, 0] = node_info[node, 1]
-                    node = node + 1
-                sp += 1
-                continue
-        if sp == 0:
-            break
-        sp -= 1
-        node = stack[sp, 0]
-    return False

@@ -12,6 +12,9 @@ still finds its primitive listed there, so no hit is lost at voxel boundaries::
 
     eps = EPS_EXTENT * (largest edge of the box) + EPS_COORD * (largest |coordinate|)
 
+(core.accel._robust.pad_of, the padding rule of every structure's boxes, with
+the constants and the error analysis behind them.)
+
 The first term is scale-aware in the grid's own size (a few ulps of the voxel
 arithmetic, far below a voxel), the second covers boxes far from the origin,
 where absolute rounding grows with the coordinates' magnitude.  Both are many
@@ -47,11 +50,9 @@ import numpy as np
 from numba import njit
 
 from core._jit import JIT
+from core.accel._robust import pad_of
 from core.accel.layout import grid_cells
 
-EPS_EXTENT = 1e-9  #: pad per unit of the grid box's largest edge
-EPS_COORD = 1e-12  #: pad per unit of the largest absolute coordinate (about 4500 ulps)
-EPS_FLOOR = 1e-30  #: pad of a box that is a point at the origin
 MAX_CELLS = 2**26  #: default cap on the voxels of one grid (cell_start alone is 8 bytes a voxel)
 THIN = 0.5  #: an edge shorter than THIN voxel edges is degenerate: one voxel, sized out of Eq. 5
 #: Cap on a grid's references (voxel list entries) per item binned into it.
@@ -67,7 +68,7 @@ def pad_epsilon(box) -> float:
     b = np.asarray(box, dtype=np.float64).reshape(6)
     extent = float(np.max(b[3:] - b[:3])) if np.all(b[3:] >= b[:3]) else 0.0
     magnitude = float(np.max(np.abs(b)))
-    return max(EPS_EXTENT * extent + EPS_COORD * magnitude, EPS_FLOOR)
+    return pad_of(extent, magnitude)
 
 
 def pad_box(box, eps: float | None = None) -> np.ndarray:

@@ -274,9 +274,10 @@ def hit_prim(geom, p, ox, oy, oz, dx, dy, dz, tmin, tmax):
     return hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, woop_setup(ox, oy, oz, dx, dy, dz), tmin, tmax)
 
 
-@njit(**KERNEL)
+@njit(**INLINE)
 def prim_kind(geom, p):
-    """0 triangle, 1 sphere, 2 cone (the STAT_TESTS_* slot of primitive p)."""
+    """0 triangle, 1 sphere, 2 cone: the kind of global primitive p, and its
+    counter's offset from STAT_TESTS_TRI (every traversal counts tests with it)."""
     nt = geom.tri.shape[0]
     if p < nt:
         return 0

@@ -3,7 +3,9 @@
 ``closest_hit`` / ``any_hit`` dispatch on ``acc.kind[0]``: KIND_GRID runs the
 grid-hierarchy traversal below (a regular grid is a hierarchy of one grid,
 adaptive grids are the full hierarchy); KIND_BVH runs core.accel._bvh_kernels;
-KIND_BRUTE loops over every primitive.
+KIND_BRUTE loops over every primitive.  Each traversal is one kernel with a
+``shadow`` flag for both queries.  The box test, the successor ``next_up`` and
+every rounding margin are core.accel._robust's, shared by all structures.
 
 Ties: when two primitives are hit at exactly the same t, the smaller global
 index wins, in brute force and in every structure, so results are
@@ -42,14 +44,13 @@ add, a decrement and a sign test.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
 from core._jit import INLINE, JIT, KERNEL
-from core.accel._bvh_kernels import bvh_any, bvh_closest
-from core.accel._prims import hit_cone, hit_prim_pre, hit_sphere, hit_triangle_pre, woop_setup
+from core.accel._bvh_kernels import bvh_traverse
+from core.accel._prims import hit_cone, hit_prim_pre, hit_sphere, hit_triangle_pre, prim_kind, woop_setup
+from core.accel._robust import SPAN_PAD, T_MARGIN, next_up, slab
 from core.accel.layout import (
     KIND_BVH,
     KIND_GRID,
@@ -66,17 +67,6 @@ from core.accel.layout import (
 )
 
 INF = np.inf
-#: relative margin on the voxel entry / t_lim comparison: far above the
-#: rounding of tMax after a few thousand incremental steps (~1e-13), far below
-#: anything that costs work.
-T_MARGIN = 1e-10
-#: relative pad of the cheap child-grid prefilter's span box (rounding of o + t d).
-SPAN_PAD = 1e-10
-#: relative widening of a box's slab interval (~500 ulps of t): far above the
-#: rounding of (plane - o) / d, far below any distance that costs work.
-SLAB_WIDEN = 1e-13
-#: a little over one ulp relative (2**-52 = 2.2204e-16).
-ULP_UP = 2.3e-16
 
 
 @njit(**JIT)
@@ -96,62 +86,6 @@ def new_scratch(n_prims, n_grids):
 @njit(**KERNEL)
 def _n_prims(geom):
     return geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
-
-
-@njit(**KERNEL)
-def _kind_of(nt, ns, p):
-    if p < nt:
-        return 0
-    if p < nt + ns:
-        return 1
-    return 2
-
-
-@njit(**INLINE)
-def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
-    """Ray against box ``box[g]`` (lo xyz, hi xyz) within [tmin, tmax]:
-    ``(hit, t_enter, t_exit)``; ``ix, iy, iz`` are the reciprocals of the
-    ray's direction components.  A zero (or -0.0) direction
-    component (reciprocal inf) constrains only through the origin's position
-    on that axis."""
-    t0 = -INF
-    t1 = INF
-    o = (ox, oy, oz)
-    inv = (ix, iy, iz)
-    for a in range(3):
-        lo = box[g, a]
-        hi = box[g, a + 3]
-        if math.isinf(inv[a]):
-            if o[a] < lo or o[a] > hi:
-                return False, tmin, tmax
-        else:
-            ta = (lo - o[a]) * inv[a]
-            tb = (hi - o[a]) * inv[a]
-            if ta > tb:
-                ta, tb = tb, ta
-            if ta > t0:
-                t0 = ta
-            if tb < t1:
-                t1 = tb
-    # Widen by the slab arithmetic's rounding, relative in t: a ray from far
-    # away crosses a thin (padded) box within less than one ulp of t, and
-    # rounding can make that interval empty although the ray's hits lie in it.
-    w = SLAB_WIDEN * (abs(t0) + abs(t1)) if t0 > -INF and t1 < INF else 0.0
-    t0 = max(t0 - w, tmin)
-    t1 = min(t1 + w, tmax)
-    return t0 <= t1, t0, t1
-
-
-@njit(**INLINE)
-def next_up(t):
-    """A float a little above t: t's successor or the one after it (so a hit
-    at exactly t passes a strict ``< next_up(t)``).  Arithmetic instead of
-    libm's nextafter, which does not inline; nextafter only where the
-    arithmetic does not move t (0 and subnormals)."""
-    u = t + abs(t) * ULP_UP
-    if u > t:
-        return u
-    return np.nextafter(t, INF)
 
 
 @njit(**INLINE)
@@ -217,12 +151,10 @@ def brute_closest(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
 def brute_any(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Any hit in (tmin, tmax) over every primitive, stopping at the first."""
     w = woop_setup(ox, oy, oz, dx, dy, dz)
-    nt = geom.tri.shape[0]
-    ns = geom.sph.shape[0]
     c = scratch.counters
     c[STAT_QUERIES] += 1
     for p in range(_n_prims(geom)):
-        c[STAT_TESTS_TRI + _kind_of(nt, ns, p)] += 1
+        c[STAT_TESTS_TRI + prim_kind(geom, p)] += 1
         t = hit_prim_pre(geom, p, ox, oy, oz, dx, dy, dz, w, tmin, tmax)
         if t < tmax:
             return True
@@ -456,7 +388,7 @@ def closest_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     if acc.kind[0] == KIND_GRID:
         return grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, False)
     if acc.kind[0] == KIND_BVH:
-        return bvh_closest(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax)
+        return bvh_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, False)
     return brute_closest(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax)
 
 
@@ -467,5 +399,6 @@ def any_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
         t, p = grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, True)
         return p >= 0
     if acc.kind[0] == KIND_BVH:
-        return bvh_any(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax)
+        t, p = bvh_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, True)
+        return p >= 0
     return brute_any(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax)

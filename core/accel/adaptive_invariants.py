@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from core.accel._grid_build import EPS_COORD
+from core.accel._robust import EPS_COORD
 from core.accel.layout import KIND_GRID, STACK, Accel
 
 

@@ -3,8 +3,8 @@
 Built as pbrt's BVHAggregate is (binned SAH over centroids on the axis of
 largest centroid extent, then flattened depth-first into linear nodes), but
 in one iterative numba kernel that writes the flat arrays directly.  Traversal
-uses the same primitive tests and statistics as every other structure
-(core.accel._bvh_kernels.bvh_closest / bvh_any via core.accel._traverse).
+uses the same primitive tests, box test and statistics as every other
+structure (core.accel._bvh_kernels.bvh_traverse via core.accel._traverse).
 
 Encoding (core.accel.layout): ``node_box`` float64 (N, 6); ``node_info`` int64
 (N, 3), an inner node is (-1, right child, split axis) with its left child the
@@ -18,15 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from core.accel._bvh_kernels import MAX_LEAF, build_kernel
+from core.accel._robust import pad_of
 from core.accel.layout import KIND_BVH, STACK, Accel, make_accel
 from core.accel.params import Number, Whole, checked
-
-#: Box padding, relative to the scene's largest coordinate.  Primitive boxes
-#: are rounded (a sphere's centre - radius may land an ulp inside the surface);
-#: the pad keeps every box conservative, so a box test never loses a hit that
-#: the primitive test would report.
-BOX_PAD = 1e-12
-
 
 def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 0.5, cancelled=None):
     """Build a binned-SAH BVH over ``scene``; returns (Accel, stats dict).
@@ -50,7 +44,10 @@ def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 
         bounds, leaf_size, bins, float(traversal_cost), STACK - 1
     )
     if len(bounds):
-        pad = BOX_PAD * float(np.abs(bounds).max())
+        # Every node box grows by the padding rule of core.accel._robust, so a
+        # box test never loses a hit the primitive test would report; no voxel
+        # arithmetic here, so only the coordinate term (extent 0).
+        pad = pad_of(0.0, float(np.abs(bounds).max()))
         node_box[:, :3] -= pad
         node_box[:, 3:] += pad
     accel = make_accel(KIND_BVH, node_box=node_box, node_info=node_info, node_prims=node_prims)

@@ -8,7 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from core.accel._bvh_kernels import _box_interval, build_kernel
+from core.accel._bvh_kernels import build_kernel
+from core.accel._robust import slab
 from core.accel.bvh import check_bvh, node_depths
 from core.accel.layout import (
     KIND_BVH,
@@ -255,8 +256,8 @@ def test_slab_interval_on_box_planes_with_zero_components():
                     lo, hi = max(lo, ta), min(hi, tb)
             with np.errstate(divide="ignore"):
                 inv = 1.0 / d  # +-inf for +-0.0, as the kernels compute it
-            tn, tf = _box_interval(box, 0, *o, *inv, *(inv < 0.0))
-            assert (tn <= tf) == (lo <= hi), (o, d, tn, tf)
+            ok, tn, tf = slab(box, 0, *o, *inv, -np.inf, np.inf)
+            assert ok == (lo <= hi), (o, d, tn, tf)
             if lo <= hi:
                 assert tn <= lo and tf >= hi
             checked += 1

@@ -9,8 +9,6 @@ import pytest
 
 from core.accel import build_accel
 from core.accel._grid_build import (
-    EPS_COORD,
-    EPS_EXTENT,
     check_grid_accel,
     cubic_resolution,
     fill_cells,
@@ -18,6 +16,7 @@ from core.accel._grid_build import (
     pad_box,
     pad_epsilon,
 )
+from core.accel._robust import EPS_COORD, EPS_EXTENT
 from core.errors import AdagridError
 from core.scene.model import Scene
 from tests.core._tracing import assert_matches_brute, random_rays, random_scene
