@@ -176,7 +176,7 @@ def test_422_and_every_error_are_published_as_sent():
                 assert resp["content"]["application/json"]["schema"] == error, (label, status)
         assert all(p["name"].lower() != "x-api-key" for p in op.get("parameters", [])), label
     tenant = {label for label, op in ops.items() if "security" in op}
-    assert tenant == set(ops) - {"GET /v1/health", "GET /v1/live"}
+    assert tenant == set(ops) - {"GET /v1/health", "GET /v1/live", "GET /metrics"}
     for label in tenant:
         assert "401" in ops[label]["responses"], label
     for label in ("POST /v1/scenes", "POST /v1/scenes/{scene_id}/renders"):

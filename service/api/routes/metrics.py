@@ -9,6 +9,7 @@ from fastapi import APIRouter, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from service.metrics import registry
+from service.schemas import ErrorPublic
 
 router = APIRouter(tags=["metrics"])
 _LOCK = threading.Lock()
@@ -23,7 +24,8 @@ def _registry(request: Request):
 
 
 @router.get("/metrics", response_class=Response, responses={
-    200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"}})
+    200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"},
+    503: {"model": ErrorPublic, "description": "Redis mode: the service's Redis does not answer"}})
 def metrics(request: Request) -> Response:
     """Renders by status, tiles traced and tile seconds, structure builds and
     cache hits, build seconds, queue depth, live workers and rays per second.
