@@ -22,7 +22,7 @@ from numba import njit
 
 from core._jit import JIT
 from core.accel._merge import half_area
-from core.accel._robust import EPS_COORD, EPS_EXTENT, EPS_FLOOR
+from core.accel._robust import pad_of
 from core.accel._grid_build import (
     MAX_REFS_PER_ITEM,
     THIN,
@@ -104,7 +104,8 @@ def eq5_resolution(box, n, density, max_cells):
 
 @njit(**JIT)
 def pad_epsilon(box):
-    """``_grid_build.pad_epsilon`` for kernels: the binning / bounding pad of box (6,)."""
+    """``_grid_build.pad_epsilon`` for kernels: the binning / bounding pad of
+    box (6,), by the one padding rule (``_robust.pad_of``)."""
     extent = 0.0
     ok = True
     mag = 0.0
@@ -116,7 +117,7 @@ def pad_epsilon(box):
         mag = max(mag, abs(box[a]))
     if not ok:
         extent = 0.0
-    return max(EPS_EXTENT * extent + EPS_COORD * mag, EPS_FLOOR)
+    return pad_of(extent, mag)
 
 
 @njit(**JIT)

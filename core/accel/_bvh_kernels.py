@@ -15,7 +15,7 @@ from numba import njit
 
 from core._jit import INLINE, JIT
 from core.accel._prims import hit_prim_pre, prim_kind, woop_setup
-from core.accel._robust import next_up, slab
+from core.accel._robust import near_planes, next_up, slab_planes
 from core.accel.layout import STAT_QUERIES, STAT_STEPS, STAT_TESTS_TRI
 
 #: A node with more primitives than this is split even where the SAH prefers a
@@ -274,6 +274,7 @@ def bvh_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow)
     neg_x = ix < 0.0
     neg_y = iy < 0.0
     neg_z = iz < 0.0
+    nx, ny, nz = near_planes(ix, iy, iz)
     w = woop_setup(ox, oy, oz, dx, dy, dz)
 
     best_t = tmax
@@ -284,7 +285,7 @@ def bvh_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow)
         # -- Check ray against the node's box -------------------------------
         # best_t itself stays inside the interval: a primitive at the same t
         # with a smaller index must still be found.
-        ok, _, _ = slab(node_box, node, ox, oy, oz, ix, iy, iz, tmin, best_t)
+        ok, _, _ = slab_planes(node_box, node, nx, ny, nz, ox, oy, oz, ix, iy, iz, tmin, best_t)
         if ok:
             counters[STAT_STEPS] += 1
             first = node_info[node, 0]

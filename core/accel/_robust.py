@@ -14,10 +14,11 @@ float64 rounds each operation to within a relative ``u = 2**-53``
 (1 - n u)`` of the exact result (Higham, *Accuracy and Stability of
 Numerical Algorithms*, Lemma 3.1; pbrt-v4 ``gamma``).
 
-- The box test (``slab``): each t = (plane - o) * (1 / d) is three roundings
-  (the subtraction, the reciprocal, the product), so it is within
-  ``gamma(3) |t|`` of the exact distance to the plane (Ize, "Robust BVH Ray
-  Traversal", JCGT 2(2), 2013, which makes the far end conservative with
+- The box test (``slab_planes``; ``slab`` finds its near planes first):
+  each t = (plane - o) * (1 / d) is three roundings (the subtraction, the
+  reciprocal, the product), so it is within ``gamma(3) |t|`` of the exact
+  distance to the plane (Ize, "Robust BVH Ray Traversal", JCGT 2(2), 2013,
+  which makes the far end conservative with
   ``1 + 2 gamma(3)``; pbrt-v4 likewise).  That bounds the interval against
   the exact box.  The test must also never reject a ray that a primitive test
   would accept, and a primitive's t carries its own error (the watertight
@@ -102,16 +103,25 @@ def pad_of(extent, magnitude):
 
 
 @njit(**INLINE)
-def _slab_axis(lo, hi, o, inv, t0, t1):
-    """(t0, t1) narrowed by one axis's slab [lo, hi]: the near and far planes
-    by the sign of ``inv`` (a swap, not a comparison of the two t).  With a
-    zero direction component (inv +-inf) and the origin on a plane, one t is
-    0 * inf = NaN, which both comparisons ignore: the closed slab keeps the
-    ray.  With the origin outside, both t are inf of one sign: a miss."""
-    tn = (lo - o) * inv
-    tf = (hi - o) * inv
-    if inv < 0.0:
-        tn, tf = tf, tn
+def near_planes(ix, iy, iz):
+    """(nx, ny, nz) int: per axis, the offset of the near plane's column in a
+    box row from the axis's lo column: 0 (lo is near) for a reciprocal
+    direction component >= 0, 3 (hi is near) for one < 0 (-0.0 gives -inf:
+    3).  The far plane's offset is 3 minus it.  Once per ray, for
+    ``slab_planes``."""
+    return 3 if ix < 0.0 else 0, 3 if iy < 0.0 else 0, 3 if iz < 0.0 else 0
+
+
+@njit(**INLINE)
+def _slab_axis(box, g, a, n, o, inv, t0, t1):
+    """(t0, t1) narrowed by axis a's slab of box[g]: the near plane at column
+    a + n, the far one at a + 3 - n (``near_planes``: by the sign of ``inv``,
+    not by comparing the two t).  With a zero direction component (inv
+    +-inf) and the origin on a plane, one t is 0 * inf = NaN, which both
+    comparisons ignore: the closed slab keeps the ray.  With the origin
+    outside, both t are inf of one sign: a miss."""
+    tn = (box[g, a + n] - o) * inv
+    tf = (box[g, a + 3 - n] - o) * inv
     if tn > t0:
         t0 = tn
     if tf < t1:
@@ -120,28 +130,44 @@ def _slab_axis(lo, hi, o, inv, t0, t1):
 
 
 @njit(**INLINE)
-def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
+def slab_planes(box, g, nx, ny, nz, ox, oy, oz, ix, iy, iz, tmin, tmax):
     """The ray-box test of every structure: ray against box ``box[g]`` (lo
     xyz, hi xyz) within [tmin, tmax]: ``(hit, t_enter, t_exit)``, the interval
     widened by ``SLAB_WIDEN`` (module doc) and clipped to [tmin, tmax].
 
-    ``ix, iy, iz`` are the reciprocals of the ray's direction components.  A
-    zero (or -0.0) direction component (reciprocal inf) constrains only
-    through the origin's position on that axis: the closed slab, so a ray in
-    a box's face plane keeps the box.  Branch-light on purpose: it runs once
-    per BVH node and per child grid."""
-    t0, t1 = _slab_axis(box[g, 0], box[g, 3], ox, ix, -INF, INF)
-    t0, t1 = _slab_axis(box[g, 1], box[g, 4], oy, iy, t0, t1)
-    t0, t1 = _slab_axis(box[g, 2], box[g, 5], oz, iz, t0, t1)
-    if t0 == INF or t1 == -INF:
-        return False, tmin, tmax  # outside a slab the ray runs parallel to (or overflow)
+    ``ix, iy, iz`` are the reciprocals of the ray's direction components,
+    ``nx, ny, nz`` their ``near_planes``, computed once per ray by a caller
+    that tests many boxes (the BVH); ``slab`` computes them itself.  A zero
+    (or -0.0) direction component (reciprocal inf) constrains only through
+    the origin's position on that axis: the closed slab, so a ray in a box's
+    face plane keeps the box.  Branch-light on purpose: it runs once per BVH
+    node and per child grid."""
+    t0, t1 = _slab_axis(box, g, 0, nx, ox, ix, -INF, INF)
+    t0, t1 = _slab_axis(box, g, 1, ny, oy, iy, t0, t1)
+    t0, t1 = _slab_axis(box, g, 2, nz, oz, iz, t0, t1)
     # Widen by the slab arithmetic's rounding, relative in t: a ray from far
     # away crosses a thin (padded) box within less than one ulp of t, and
     # rounding can make that interval empty although the ray's hits lie in it.
-    w = SLAB_WIDEN * (abs(t0) + abs(t1)) if t0 > -INF and t1 < INF else 0.0
+    # t0 and t1 are never NaN (NaN fails the comparisons above), so w is inf
+    # exactly when an end is infinite or |t0| + |t1| overflows: one test on
+    # the common path, the rare cases sorted out behind it.
+    w = SLAB_WIDEN * (abs(t0) + abs(t1))
+    if w == INF:
+        if t0 == INF or t1 == -INF:
+            return False, tmin, tmax  # outside a slab the ray runs parallel to (or overflow)
+        if t0 == -INF or t1 == INF:
+            w = 0.0  # an open end stays open (inf - inf would be NaN)
     t0 = max(t0 - w, tmin)
     t1 = min(t1 + w, tmax)
     return t0 <= t1, t0, t1
+
+
+@njit(**INLINE)
+def slab(box, g, ox, oy, oz, ix, iy, iz, tmin, tmax):
+    """``slab_planes`` with the near planes found here from the signs of
+    ``ix, iy, iz`` (the grid traversal's root and child grids)."""
+    nx, ny, nz = near_planes(ix, iy, iz)
+    return slab_planes(box, g, nx, ny, nz, ox, oy, oz, ix, iy, iz, tmin, tmax)
 
 
 @njit(**INLINE)

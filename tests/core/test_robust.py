@@ -1,8 +1,10 @@
 """core.accel._robust: the one box test holds the exact interval (rational
 arithmetic as the oracle) on far, thin and axis-parallel cases; the margins
 cover the error analysis they are documented with; next_up is the successor
-or the one after; the padding rule is one formula; every structure uses this
-module, and the kernel cache is invalidated by it."""
+or the one after; the padding rule is one formula; the BVH's hoisted-planes
+form of the box test gives the grid's form bit for bit, and both the former
+formula; every structure uses this module, and the kernel cache is
+invalidated by it."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import pytest
 
 import core
 from core._jit import kernel_sources
-from core.accel import _bvh_kernels, _grid_build, _robust, _traverse, bvh
+from core.accel import _adaptive_grids, _bvh_kernels, _grid_build, _robust, _traverse, bvh
 from core.accel._robust import (
     EPS_COORD,
     EPS_EXTENT,
@@ -25,9 +27,11 @@ from core.accel._robust import (
     T_MARGIN,
     ULP_UP,
     gamma,
+    near_planes,
     next_up,
     pad_of,
     slab,
+    slab_planes,
 )
 
 
@@ -124,6 +128,86 @@ def test_the_box_test_rejects_a_clear_miss():
     assert ok and t0 <= -0.5 and t1 >= 0.5  # in the face plane y = 1: the closed slab
 
 
+def _former_slab(box, o, inv, tmin, tmax):
+    """The box test as 970adc9 wrote it (swap by the sign of inv, then the
+    INF checks, then the widening), in plain Python floats: the oracle that
+    the restructured kernel must match bit for bit."""
+    inf = float("inf")
+    t0, t1 = -inf, inf
+    for a in range(3):
+        tn = (float(box[a]) - o[a]) * inv[a]
+        tf = (float(box[a + 3]) - o[a]) * inv[a]
+        if inv[a] < 0.0:
+            tn, tf = tf, tn
+        if tn > t0:
+            t0 = tn
+        if tf < t1:
+            t1 = tf
+    if t0 == inf or t1 == -inf:
+        return False, tmin, tmax
+    w = SLAB_WIDEN * (abs(t0) + abs(t1)) if t0 > -inf and t1 < inf else 0.0
+    t0 = max(t0 - w, tmin)
+    t1 = min(t1 + w, tmax)
+    return t0 <= t1, t0, t1
+
+
+def _bits(x):
+    return np.float64(x).tobytes()
+
+
+def _edge_cases():
+    """(box (1, 6), o, inv) where the rare branches of the box test decide:
+    axis-parallel rays (inv +-inf) inside, outside and in a face plane, ends
+    that overflow to inf, and |t0| + |t1| overflowing."""
+    inf = np.inf
+    unit = np.array([[0.0, 0.0, 0.0, 1.0, 1.0, 1.0]])
+    huge = np.array([[-1e308, -1e308, -1e308, 1.5e308, 1.5e308, 1.5e308]])
+    yield unit, (0.5, 0.5, 0.5), (inf, inf, 1.0)
+    yield unit, (0.5, 2.0, 0.5), (1.0, inf, 1.0)
+    yield unit, (0.5, 1.0, 0.5), (1.0, -inf, 1.0)
+    yield unit, (0.0, 0.0, 0.0), (-inf, -inf, 1.0)
+    yield unit, (0.5, 0.5, 0.5), (inf, -inf, inf)  # every t NaN or inf: an open interval
+    yield unit, (0.5, 0.5, 0.5), (-inf, inf, -inf)
+    yield unit, (2.0, 0.5, 0.5), (inf, inf, inf)
+    yield unit, (-3.0, 0.5, 0.5), (1e308, 1e308, 1e308)  # the products overflow
+    yield huge, (0.0, 0.0, 0.0), (1.7e308 / 1.5e308, 1.0, -1.0)
+    yield huge, (-1e308, -1e308, -1e308), (1.5, 1.5, 1.5)  # |t0| + |t1| overflows
+    yield huge, (1.5e308, 1.5e308, 1.5e308), (-1.2, -1.2, -1.2)
+
+
+def test_the_hoisted_planes_give_the_former_box_test_bit_for_bit():
+    rng = np.random.default_rng(41)
+    cases = [(b, tuple(map(float, o)), tuple(float(1.0 / x) if x != 0 else float(np.copysign(np.inf, x))
+                                             for x in d))
+             for b, o, d in _cases(rng, 3000)]
+    cases += list(_edge_cases())
+    inf = float("inf")
+    for k, (box, o, inv) in enumerate(cases):
+        for tmin, tmax in ((-inf, inf), (0.0, inf), (1e-3, 7.5), (-0.0, 0.0), (5.0, 1.0)):
+            want = _former_slab(box[0], o, inv, tmin, tmax)
+            got = slab(box, 0, *o, *inv, tmin, tmax)
+            hoisted = slab_planes(box, 0, *near_planes(*inv), *o, *inv, tmin, tmax)
+            for res in (got, hoisted):
+                assert res[0] == want[0] and _bits(res[1]) == _bits(want[1]) and _bits(res[2]) == _bits(want[2]), \
+                    (k, box, o, inv, tmin, tmax, want, res)
+
+
+def test_near_planes_follow_the_sign_of_the_reciprocal():
+    inf = np.inf
+    assert near_planes(1.0, -1.0, inf) == (0, 3, 0)
+    assert near_planes(-inf, 0.5, -1e-300) == (3, 0, 3)
+
+
+def test_the_adaptive_kernels_pad_by_the_one_rule():
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        lo = rng.standard_normal(3) * 10.0 ** rng.integers(-10, 10)
+        box = np.concatenate([lo, lo + np.abs(rng.standard_normal(3)) * 10.0 ** rng.integers(-10, 10)])
+        if rng.random() < 0.1:
+            box[3] = box[0] - 1.0  # an empty box: no extent term
+        assert _adaptive_grids.pad_epsilon(box) == _grid_build.pad_epsilon(box)
+
+
 @pytest.mark.parametrize(
     "t",
     [1.0, -1.0, 2.0, -2.0, np.nextafter(2.0, 0), 3.0, 1e-300, -1e-300, 1e300, 0.0, -0.0, 5e-324,
@@ -156,9 +240,10 @@ def test_one_padding_rule_for_grids_and_the_bvh():
 
 
 def test_every_structure_uses_this_module():
-    assert _traverse.slab is _robust.slab and _bvh_kernels.slab is _robust.slab
+    assert _traverse.slab is _robust.slab and _bvh_kernels.slab_planes is _robust.slab_planes
     assert _traverse.next_up is _robust.next_up and _bvh_kernels.next_up is _robust.next_up
     assert bvh.pad_of is _robust.pad_of and _grid_build.pad_of is _robust.pad_of
+    assert _adaptive_grids.pad_of is _robust.pad_of
     # No other kernel module steps to a successor with libm's nextafter (it
     # does not inline) or keeps a margin of its own.
     accel = Path(_robust.__file__).parent
