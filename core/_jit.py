@@ -17,7 +17,7 @@ PJIT = dict(JIT, parallel=True)
 KERNEL = dict(JIT, _nrt=False)
 #: Kernels called per ray or per test (primitive tests, DDA set-up, the
 #: traversals, the ray tree): LLVM ``alwaysinline`` into every caller.  A call
-#: that passes the Geometry / Accel / Scratch tuples pushes ~10 words per array
+#: that passes the Geometry / AccelArrays / Scratch tuples pushes ~10 words per array
 #: argument, ~15% of a traced ray, and LLVM's own threshold declines to inline
 #: functions of the traversal's size.  ``forceinline`` inlines at LLVM level,
 #: so compile time stays as it was (numba's ``inline="always"`` re-lowers the

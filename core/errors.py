@@ -45,7 +45,7 @@ class ParamError(AdagridError):
 
 
 class Cancelled(Exception):
-    """Long work (a structure build) stopped because its caller said so.
+    """Long work (an accel build) stopped because its caller said so.
 
     Neither a user mistake nor a fault, so deliberately not an AdagridError:
     the caller stops, stores nothing and fails nothing (a render cancelled

@@ -2,7 +2,7 @@
 
 A batch is a list of ordinary renders -- one per view, each with its own
 render id, state and tiles -- submitted together, so they share the one
-cached structure (the executors build a structure once however many renders
+cached accel (the executors build an accel once however many renders
 wait for it) and their tiles go through the same queue.  The batch record
 (``batch_id -> owner, scene, render ids, fps``) is kept by the store; the
 batch's status, frames and animation are read from its renders."""
@@ -14,7 +14,7 @@ import io
 import numpy as np
 from fastapi.exceptions import RequestValidationError
 
-from core.errors import AdagridError, LimitError
+from core import AdagridError, LimitError
 from service.plan import RenderPlan, plan_render
 from service.schemas import BatchCreate, BatchPublic, CameraCreate, FramePublic
 from service.settings import Settings
@@ -26,7 +26,7 @@ def plan_batch(settings: Settings, meta: dict, body: BatchCreate) -> list[Render
     """One plan per view, each checked as a render's would be.  Every bad view
     is reported at once: a 422 (RequestValidationError) with one problem per
     view, named by its index."""
-    from core.render.camera import orbit_cameras
+    from core import orbit_cameras
 
     if (body.cameras is None) == (body.orbit is None):
         raise AdagridError("a batch gives either cameras (a list of views) or orbit (a turntable), one of the two")
@@ -101,7 +101,7 @@ def animation(store, record: dict, fmt: str) -> bytes:
     """The batch's frames as one looping animation (APNG or GIF)."""
     from PIL import Image
 
-    from core.render.image import animation_bytes
+    from core import animation_bytes
 
     frames = []
     for rid in record["renders"]:

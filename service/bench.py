@@ -4,12 +4,12 @@ embedded executor with 1 thread and with N.
     python -m service.bench [--dir ../shared/spd] [--scenes teapot,balls] [--threads N] [--repeats 5]
 
 Two in-process services (no Redis: the embedded executor, ``Settings.threads``
-1 and N) get the same upload; after a first render that builds the structure
+1 and N) get the same upload; after a first render that builds the accel
 in each, every pair renders the scene's own 512 x 512 view (64-pixel tiles,
-``center`` and ``corners``) on both, alternating ``core.bench.parallel``'s
+``center`` and ``corners``) on both, alternating ``core.bench``'s
 BEST_OF times, and takes each side's fastest render (``timings.total_s``:
-request to stitched PNG; core.bench.timing.best_of_alternating).  The table
-gives the median of t(1) / t(N) over the pairs (core.bench.parallel.markdown).
+request to stitched PNG; core.bench.best_of_alternating).  The table
+gives the median of t(1) / t(N) over the pairs (core.bench.speedup_table).
 It lives beside the service because it runs one (core may not import service).
 """
 
@@ -41,8 +41,7 @@ def main(argv=None) -> int:
     import numba
     from fastapi.testclient import TestClient
 
-    from core.bench.parallel import BEST_OF, SAMPLINGS, _row, markdown
-    from core.bench.timing import best_of_alternating
+    from core.bench import BEST_OF, SAMPLINGS, best_of_alternating, speedup_row, speedup_table
     from service.main import create_app
     from service.settings import Settings
 
@@ -65,15 +64,15 @@ def main(argv=None) -> int:
             for sampling in SAMPLINGS:
                 body = {"sampling": sampling, "tile_size": args.tile}
                 for n, c in clients.items():
-                    _render(c, sids[n], body)  # build the structure, compile the kernels
+                    _render(c, sids[n], body)  # build the accel, compile the kernels
                 runs = {n: (lambda c=c, sid=sids[n]: _render(c, sid, body)) for n, c in clients.items()}
                 pairs = [(took[1], took[args.threads]) for took in best_of_alternating(runs, args.repeats, BEST_OF)]
-                rows.append(_row(f"embedded service {name} {sampling}, {args.tile}px tiles", pairs, args.threads))
+                rows.append(speedup_row(f"embedded service {name} {sampling}, {args.tile}px tiles", pairs, args.threads))
                 print(f"  {name} {sampling}: done", file=sys.stderr, flush=True)
     finally:
         for c in clients.values():
             c.__exit__(None, None, None)
-    print(markdown(rows))
+    print(speedup_table(rows))
     return 0
 
 

@@ -1,9 +1,9 @@
-"""The structure cache: built acceleration structures by scene hash, accel
-kind, build parameters and structure format version.
+"""The accel cache: built acceleration structures by scene hash, accel
+kind, build parameters and accel format version.
 
-``structure_key`` names an entry (the same name in memory and in Redis, where
+``accel_key`` names an entry (the same name in memory and in Redis, where
 workers keep the serialized bytes: ``core.accel.serialize``, a header with
-version, dtype/shape table and checksum; never pickle).  ``StructureCache``
+version, dtype/shape table and checksum; never pickle).  ``AccelCache``
 is the embedded executor's in-memory cache: least recently used entries are
 dropped past a byte budget, and concurrent renders of a new scene wait for
 one build instead of building it each; the build stops once none of them
@@ -17,32 +17,31 @@ import json
 import threading
 import time
 
-from core.accel.layout import FORMAT_VERSION
-from core.errors import Cancelled
+from core import FORMAT_VERSION, Cancelled
 from worker.protocol import LRU
 
 
-def structure_key(scene_id: str, kind: str, params: dict) -> str:
+def accel_key(scene_id: str, kind: str, params: dict) -> str:
     """``{scene_id}-{kind}-{hash of params}-v{FORMAT_VERSION}``.  ``params``
     must be complete (defaults filled), so leaving a default out and giving it
-    explicitly name the same structure."""
+    explicitly name the same accel."""
     canon = json.dumps({k: params[k] for k in sorted(params)}, separators=(",", ":"), default=float)
     digest = hashlib.sha256(canon.encode()).hexdigest()[:16]
     return f"{scene_id}-{kind}-{digest}-v{FORMAT_VERSION}"
 
 
-class StructureCache:
-    """In-memory LRU of built structures, at most ``max_bytes`` of arrays.
+class AccelCache:
+    """In-memory LRU of built accels, at most ``max_bytes`` of arrays.
 
-    ``get_or_build(key, build)`` returns ``(structure, built, build_s)``: the
-    cached structure (built False, 0.0), or the result of ``build(cancelled)``
+    ``get_or_build(key, build)`` returns ``(accel, built, build_s)``: the
+    cached accel (built False, 0.0), or the result of ``build(cancelled)``
     run by exactly one caller per key while other callers for that key wait.
-    A caller may say whether it still wants the structure (``wanted``, a
+    A caller may say whether it still wants the accel (``wanted``, a
     callable taking nothing): the build's ``cancelled()`` is true once no
     caller waiting on the key wants it, and a caller that no longer wants it
     gets core.errors.Cancelled rather than building it anew.
 
-    Beside each structure it keeps the seconds its build took and the owners
+    Beside each accel it keeps the seconds its build took and the owners
     that have had it (``own``): the bookkeeping from which
     ``service.store.render_public`` tells each tenant only about its own use
     of the cache (issue 16, item 5).  An entry dropped and built again starts
@@ -51,7 +50,7 @@ class StructureCache:
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
         self._lock = threading.Lock()
-        self._entries = LRU(self.max_bytes, lambda s: s.nbytes)  #: key -> structure
+        self._entries = LRU(self.max_bytes, lambda s: s.nbytes)  #: key -> accel
         self._building: dict[str, threading.Lock] = {}
         self._wanted: dict[str, list] = {}  # key -> ``wanted`` of every caller waiting on it, the builder's too
         self._paid: dict[str, tuple[float, set[str]]] = {}  # key -> (build seconds, owners that had it)
@@ -60,15 +59,15 @@ class StructureCache:
     def get(self, key: str):
         return self._entries.get(key)
 
-    def put(self, key: str, structure, build_s: float = 0.0, owner: str | None = None) -> None:
-        """Cache a structure that took ``build_s`` seconds to build for ``owner``."""
+    def put(self, key: str, accel, build_s: float = 0.0, owner: str | None = None) -> None:
+        """Cache an accel that took ``build_s`` seconds to build for ``owner``."""
         with self._lock:
             self._paid[key] = (float(build_s), set() if owner is None else {owner})
-            for old_key, _ in self._entries.put(key, structure):  # the newest stays, even alone over budget
+            for old_key, _ in self._entries.put(key, accel):  # the newest stays, even alone over budget
                 self._paid.pop(old_key, None)
 
     def own(self, key: str, owner: str) -> tuple[bool, float]:
-        """Record that ``owner`` has had the structure ``key``: ``(new, build_s)``,
+        """Record that ``owner`` has had the accel ``key``: ``(new, build_s)``,
         new when ``owner`` had not had it before, build_s the seconds its build
         took (an entry dropped meanwhile is new to everyone, at 0.0 s)."""
         with self._lock:
@@ -78,15 +77,15 @@ class StructureCache:
             return new, build_s
 
     def owned(self, key: str, owner: str):
-        """The cached structure ``key`` if ``owner`` has had it, else None: a
-        look that records nothing (the structure route's, which must not tell
-        a tenant that another tenant built a structure again after it was dropped)."""
+        """The cached accel ``key`` if ``owner`` has had it, else None: a
+        look that records nothing (the accel route's, which must not tell
+        a tenant that another tenant built an accel again after it was dropped)."""
         with self._lock:
             paid = self._paid.get(key)
             return self._entries.peek(key) if paid is not None and owner in paid[1] else None
 
     def get_or_build(self, key: str, build, owner: str | None = None, wanted=lambda: True):
-        # ``owner``: whose render builds, recorded as the structure appears
+        # ``owner``: whose render builds, recorded as the accel appears
         # (a waiter of the same owner must not count as its first use).
         s = self.get(key)
         if s is not None:
@@ -100,7 +99,7 @@ class StructureCache:
                 if s is not None:  # built by the caller we waited for
                     return s, False, 0.0
                 if not wanted():  # the build waited for stopped, and this caller is cancelled too
-                    raise Cancelled(f"cancelled while waiting for structure {key}")
+                    raise Cancelled(f"cancelled while waiting for accel {key}")
                 t0 = time.perf_counter()
                 s = build(lambda: self._unwanted(key))
                 seconds = time.perf_counter() - t0

@@ -34,7 +34,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from core.errors import AdagridError
+    from core import AdagridError
     from service.main import create_app
     from service.settings import Settings
 

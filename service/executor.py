@@ -11,8 +11,8 @@ whichever pool thread is free, so a slow tile never holds the others; one
 parallel region per tile instead measured 1.2x on 2 cores, as waking a
 second thread for every 64 x 64 tile cost about what the tile did.
 
-State lives in a ``MemoryStore`` and built structures in a
-``StructureCache``; both are lost when the process exits.
+State lives in a ``MemoryStore`` and built accels in a
+``AccelCache``; both are lost when the process exits.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numba
 
-from core.errors import AdagridError, Cancelled
-from service.cache import StructureCache
+from core import AdagridError, Cancelled
+from service.cache import AccelCache
 from service.metrics import MemoryMetrics, build_fields, tile_fields
 from service.plan import RenderPlan
 from service.store import MemoryStore
@@ -40,7 +40,7 @@ class EmbeddedExecutor:
     """Runs renders on threads of this process.
 
     ``submit`` returns at once; a coordinator thread per render (at most two
-    at a time; later renders stay ``queued``) builds or fetches the structure,
+    at a time; later renders stay ``queued``) builds or fetches the accel,
     fans the tiles out to the tile pool and stitches the result."""
 
     mode = "embedded"
@@ -48,7 +48,7 @@ class EmbeddedExecutor:
     def __init__(self, store: MemoryStore, settings):
         self.store = store
         self.settings = settings
-        self.cache = StructureCache(settings.structure_cache_bytes)
+        self.cache = AccelCache(settings.accel_cache_bytes)
         # One numba thread per pool thread: the tiles themselves are the parallelism.
         self._tiles = ThreadPoolExecutor(settings.threads, thread_name_prefix="adagrid-tile",
                                          initializer=numba.set_num_threads, initargs=(1,))
@@ -107,8 +107,7 @@ class EmbeddedExecutor:
 
     # -- one render ------------------------------------------------------------
     def _scene(self, sid: str):
-        from core.scene.io import load_scene_bytes
-        from core.scene.nff import ACCEPTED
+        from core import load_scene_bytes, ACCEPTED
 
         scene = self._scenes.get(sid)
         if scene is None:
@@ -120,7 +119,7 @@ class EmbeddedExecutor:
     def _run(self, rid: str, sid: str, plan: RenderPlan) -> None:
         try:
             self._render(rid, sid, plan)
-        except Cancelled:  # the structure's build stopped: this render (and any other waiting) was cancelled
+        except Cancelled:  # the accel's build stopped: this render (and any other waiting) was cancelled
             pass
         except AdagridError as err:
             self._fail(rid, str(err))
@@ -136,30 +135,26 @@ class EmbeddedExecutor:
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
-        from core.accel.structure import build_accel
-        from core.render.image import png_bytes
-        from core.render.options import RenderOptions
-        from core.render.stats import merge_stats
-        from core.render.tiles import stitch_tiles
+        from core import build_accel, png_bytes, RenderOptions, merge_stats, stitch_tiles
 
         store = self.store
         scene = self._scene(sid)
 
-        # Structure: from the cache, or built once for every waiting render;
+        # Accel: from the cache, or built once for every waiting render;
         # the build stops once every render waiting for it is cancelled.
-        hit = self.cache.get(plan.structure_key) is not None
+        hit = self.cache.get(plan.accel_key) is not None
         if not hit and not store.transition(rid, Status.BUILDING, (Status.QUEUED,)):
             return  # cancelled while queued
         owner = store.render_state(None, rid)["owner"]
-        structure, built, build_s = self.cache.get_or_build(
-            plan.structure_key, lambda cancelled: build_accel(scene, plan.kind, cancelled=cancelled, **plan.params),
+        accel, built, build_s = self.cache.get_or_build(
+            plan.accel_key, lambda cancelled: build_accel(scene, plan.kind, cancelled=cancelled, **plan.params),
             owner, wanted=lambda: rid not in self._cancelled and not self._closing.is_set(),
         )
         # The facts; service.store.render_public decides what the owner is told.
-        owner_new, structure_build_s = self.cache.own(plan.structure_key, owner)
+        owner_new, accel_build_s = self.cache.own(plan.accel_key, owner)
         self.metrics.add({**build_fields(build_s), cache_field("miss"): 1} if built else {cache_field("hit"): 1})
         store.update_render(rid, cache_hit=not built, build_s=build_s, owner_new=owner_new,
-                            structure_build_s=structure_build_s)
+                            accel_build_s=accel_build_s)
         if not store.transition(rid, Status.TRACING, (Status.QUEUED, Status.BUILDING)):
             return
 
@@ -168,7 +163,7 @@ class EmbeddedExecutor:
         options = RenderOptions.from_dict(plan.options)
         store.update_render(rid, first_start=time.time())
         futures = [
-            self._tiles.submit(self._tile, rid, i, rect, scene, structure, camera, options)
+            self._tiles.submit(self._tile, rid, i, rect, scene, accel, camera, options)
             for i, rect in enumerate(plan.rects)
         ]
         for f in as_completed(futures):
@@ -193,8 +188,8 @@ class EmbeddedExecutor:
             store.update_render(rid, finished=time.time())
             self.metrics.render(Status.DONE)
 
-    def _tile(self, rid, index, rect, scene, structure, camera, options) -> None:
-        from core.render.tiles import render_tile
+    def _tile(self, rid, index, rect, scene, accel, camera, options) -> None:
+        from core import render_tile
 
         self._not_waiting(rid, 1)
         if rid in self._cancelled or self._closing.is_set():
@@ -202,7 +197,7 @@ class EmbeddedExecutor:
         for attempt in range(1, self.settings.max_attempts + 1):
             try:
                 t0 = time.perf_counter()
-                rgb, stats = render_tile(scene, structure, camera, *rect, options)
+                rgb, stats = render_tile(scene, accel, camera, *rect, options)
                 break
             except AdagridError:
                 raise

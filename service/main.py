@@ -13,8 +13,8 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 from starlette.routing import compile_path
 
-from core.errors import AdagridError, LimitError, ParamError, SceneError
-from service.api.routes import batches, health, metrics, renders, scenes, structures, viewer
+from core import AdagridError, LimitError, ParamError, SceneError
+from service.api.routes import batches, health, metrics, renders, scenes, accels, viewer
 from service.settings import Settings, get_settings
 
 log = logging.getLogger("adagrid.service")
@@ -118,7 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from service.scenes import UploadGate
 
     app.state.uploads = UploadGate(settings.max_parallel_uploads)
-    for module in (scenes, renders, batches, health, metrics, structures, viewer):
+    for module in (scenes, renders, batches, health, metrics, accels, viewer):
         app.include_router(module.router)
 
     def openapi() -> dict:

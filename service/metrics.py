@@ -17,12 +17,12 @@ covers every worker.  The field names are worker.protocol's (``render_field``,
 - ``tile_s:sum``, ``tile_s:{i}``  trace seconds of those tiles: their sum, and
   how many fell in bucket ``i`` of ``TILE_BUCKETS`` (the first bound >= the
   seconds; ``i = len(TILE_BUCKETS)`` is +Inf).  Not cumulative: the scrape sums
-- ``builds``, ``build_s:sum``, ``build_s:{i}``  structure builds stored, and
+- ``builds``, ``build_s:sum``, ``build_s:{i}``  accel builds stored, and
   their seconds over ``BUILD_BUCKETS`` the same way
-- ``cache:hit``, ``cache:miss``  per render: did its structure come from the cache
+- ``cache:hit``, ``cache:miss``  per render: did its accel come from the cache
 
 The worker writes the tile fields inside its per-batch BATCH_LUA call, a
-build's fields in the transaction that stores the structure, and receives
+build's fields in the transaction that stores the accel, and receives
 the bucket bounds in the spec (``spec["metrics"]``, from ``spec_block``):
 this module owns them and worker code may not import it.  The counters live
 as long as the hash (no expiry): a Redis that loses it starts them from 0,
@@ -57,7 +57,7 @@ def tile_fields(seconds, rays: int) -> dict:
 
 
 def build_fields(seconds: float) -> dict:
-    """The field increments of one structure build of ``seconds``."""
+    """The field increments of one accel build of ``seconds``."""
     return protocol.build_fields(seconds, BUILD_BUCKETS)
 
 
@@ -131,10 +131,10 @@ class AdagridCollector(Collector):
         yield GaugeMetricFamily("adagrid_rays_per_second", "Rays traced per second of tile tracing: "
                                 "adagrid_rays_traced_total / adagrid_tile_seconds_sum (0 before the first tile).",
                                 value=f.get(RAYS, 0) / tile_s if tile_s > 0 else 0.0)
-        yield CounterMetricFamily("adagrid_structure_builds", "Acceleration structures built (and stored).",
+        yield CounterMetricFamily("adagrid_accel_builds", "Accels (acceleration structures) built and stored.",
                                   value=int(f.get(BUILDS, 0)))
-        yield _histogram("adagrid_build_seconds", "Seconds per structure build.", f, BUILD_S, BUILD_BUCKETS)
-        cache = CounterMetricFamily("adagrid_structure_cache", "Renders whose structure came from the cache "
+        yield _histogram("adagrid_build_seconds", "Seconds per accel build.", f, BUILD_S, BUILD_BUCKETS)
+        cache = CounterMetricFamily("adagrid_accel_cache", "Renders whose accel came from the cache "
                                     "(result=hit) or was built for them (result=miss).", labels=["result"])
         for result in ("hit", "miss"):
             cache.add_metric([result], int(f.get(cache_field(result), 0)))

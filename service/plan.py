@@ -7,10 +7,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from core.accel.structure import DEFAULT_KIND, resolve_params
-from core.errors import AdagridError, LimitError
-from core.scene.model import Camera
-from service.cache import structure_key
+from core import DEFAULT_KIND, resolve_params, AdagridError, LimitError, Camera
+from service.cache import accel_key
 from service.schemas import RenderCreate
 from service.settings import Settings
 from worker.protocol import Status, camera_fields, camera_from_dict
@@ -28,17 +26,15 @@ class RenderPlan:
     params: dict  #: every build parameter of ``kind``, defaults filled
     tile_size: int
     rects: list  #: [(x0, y0, x1, y1), ...] row-major: core.render.tiles.tile_rects
-    structure_key: str
-    content_hash: str  #: the scene's (core Scene.content_hash): what the structure must be built from
+    accel_key: str
+    content_hash: str  #: the scene's (core Scene.content_hash): what the accel must be built from
 
 
 def plan_render(settings: Settings, content_hash: str, file_camera: dict | None, body: RenderCreate) -> RenderPlan:
     """``content_hash``: the scene's (core Scene.content_hash), which keys the
-    structure; ``file_camera``: the upload's camera, the default view."""
+    accel; ``file_camera``: the upload's camera, the default view."""
     # The renderer's modules, loaded on the first render rather than at start-up.
-    from core.render.camera import camera_frame
-    from core.render.options import RenderOptions
-    from core.render.tiles import tile_rects
+    from core import camera_frame, RenderOptions, tile_rects
 
     base = camera_fields(file_camera) if file_camera else asdict(Camera())
     given = body.camera.model_dump(exclude_none=True)
@@ -88,7 +84,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
             f"max_tiles = {settings.max_tiles}: use a larger tile_size or raise ADAGRID_MAX_TILES",
             limit="max_tiles",
         )
-    return RenderPlan(camera, options, kind, params, body.tile_size, rects, structure_key(content_hash, kind, params), content_hash)
+    return RenderPlan(camera, options, kind, params, body.tile_size, rects, accel_key(content_hash, kind, params), content_hash)
 
 
 def initial_state(owner: str, scene_id: str, plan: RenderPlan, now: float) -> dict:

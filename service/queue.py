@@ -98,7 +98,7 @@ class RQExecutor:
 
     def submit(self, rid: str, scene_id: str, plan: RenderPlan, state: dict) -> None:
         s = self.settings
-        keys = {**self.store.render_keys(rid), **self.store.structure_keys(plan.structure_key)}
+        keys = {**self.store.render_keys(rid), **self.store.accel_keys(plan.accel_key)}
         spec = RenderSpec(
             version=SPEC_VERSION,
             render_id=rid,
@@ -120,7 +120,7 @@ class RQExecutor:
             batch_s=s.tile_batch_s,
             max_attempts=s.max_attempts,
             result_ttl_s=s.result_ttl_s,
-            structure_ttl_s=s.structure_ttl_s,
+            accel_ttl_s=s.accel_ttl_s,
             job_timeout_s=s.job_timeout_s,
             metrics=spec_block(),
         )

@@ -12,7 +12,7 @@ from fastapi import HTTPException, Request
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from core.errors import LimitError
+from core import LimitError
 from worker.protocol import camera_public
 
 DEFAULT_FILENAME = "scene.nff"
@@ -128,8 +128,7 @@ def _capped(request: Request, cap: int, too_big: HTTPException) -> Request:
 def load_scene(data: bytes, filename: str, max_prims: int, max_polygon_vertices: int = 4096):
     """Parse an upload with core's readers; LimitError past ``max_prims`` or
     ``max_polygon_vertices``."""
-    from core.scene.io import load_scene_bytes
-    from core.scene.nff import ReadLimits
+    from core import load_scene_bytes, ReadLimits
 
     limits = ReadLimits(max_prims=max_prims, max_bytes=max(1, len(data)), max_polygon_vertices=max_polygon_vertices)
     scene = load_scene_bytes(data, filename, limits=limits)
@@ -143,7 +142,7 @@ def upload_id(scene) -> str:
     """The id of an upload: its scene's content hash and its camera.  Two files
     with the same geometry and other cameras are two uploads, each rendering
     from its own camera by default; they share one content hash, and so one
-    cached structure."""
+    cached accel."""
     cam = scene.camera
     view = None if cam is None else [list(cam.eye), list(cam.at), list(cam.up), cam.angle, cam.hither,
                                      cam.width, cam.height]

@@ -7,9 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from core.accel.structure import BUILDERS, DEFAULT_KIND, params_schema
-from core.render.options import MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING
-from core.scene.model import MAX_COORD
+from core import BUILDERS, DEFAULT_KIND, MAX_COORD, MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING, params_schema
 from worker.protocol import STATUSES
 
 Vec3 = tuple[float, float, float]
@@ -55,8 +53,8 @@ class CameraPublic(BaseModel):
 class ScenePublic(BaseModel):
     scene_id: str = Field(description="the upload's id (SHA-256 of the scene's content hash and its camera): "
                                       "the same geometry with another camera is another scene id")
-    content_hash: str = Field(description="canonical hash of everything a structure build reads (SHA-256): "
-                                          "uploads that differ only in their camera share it, and one cached structure")
+    content_hash: str = Field(description="canonical hash of everything an accel build reads (SHA-256): "
+                                          "uploads that differ only in their camera share it, and one cached accel")
     filename: str
     n_prims: int = Field(description="primitives after triangulation")
     n_triangles: int
@@ -85,7 +83,7 @@ class CameraCreate(BaseModel):
 
 def _accel_schema(schema: dict) -> None:
     """AccelCreate as published: one variant per kind, each with its build
-    parameters' ranges and defaults from core (core.accel.structure
+    parameters' ranges and defaults from core (core.accel.factory
     .params_schema), which checks the same specs when a render is asked for."""
     variants = [{"title": kind, "type": "object", "required": ["kind"], "additionalProperties": False,
                  "properties": {"kind": {"const": kind}, "params": params_schema(kind)}} for kind in sorted(BUILDERS)]
@@ -169,7 +167,7 @@ class RenderCreate(BaseModel):
 
 class Timings(BaseModel):
     queue_wait_s: float | None = Field(None, description="from submission until the first tile started")
-    build_s: float = Field(0.0, description="structure build for this render; 0 on a cache hit")
+    build_s: float = Field(0.0, description="accel build for this render; 0 on a cache hit")
     trace_s: float = Field(0.0, description="tracing time summed over tiles")
     stitch_s: float = 0.0
     total_s: float | None = Field(None, description="from submission until done (or until now)")
@@ -181,7 +179,7 @@ class RenderPublic(BaseModel):
     status: RenderStatus
     tiles_done: int
     tiles_total: int
-    cache_hit: bool | None = Field(description="the structure came from the cache (None until known)")
+    cache_hit: bool | None = Field(description="the accel came from the cache (None until known)")
     width: int
     height: int
     tile_size: int
@@ -223,7 +221,7 @@ class BatchCreate(RenderCreate):
     """Many views of one scene in one request: ``cameras`` (each filled in
     from ``camera``, then the scene's) or an ``orbit``, one of the two; every
     other field as for one render, the same for every view.  All views share
-    one structure, built once, and their tiles go through the same queue.
+    one accel, built once, and their tiles go through the same queue.
     Every view is checked before any is queued: the 422 names each bad one
     by its index (``body.cameras.3``)."""
 
@@ -256,8 +254,8 @@ class BatchPublic(BaseModel):
                                             "running once a frame has started")
     frames_done: int
     frames_total: int
-    builds: int = Field(description="frames whose structure was built for them (1 for a new scene, 0 when "
-                                    "it was cached): the whole batch shares one structure")
+    builds: int = Field(description="frames whose accel was built for them (1 for a new scene, 0 when "
+                                    "it was cached): the whole batch shares one accel")
     fps: float
     frames: list[FramePublic]
     error: str | None = Field(None, description="the first failed frame's reason")

@@ -53,10 +53,10 @@ class Settings(BaseSettings):
     """Most tiles one render may be split into (422): raise the tile size instead."""
 
     # -- caches ----------------------------------------------------------------
-    structure_cache_bytes: int = Field(2 * 2**30, ge=0)
-    """Embedded: bytes of built structures kept in memory (least recently used dropped)."""
-    structure_ttl_s: int = Field(7 * 86400, ge=1)
-    """Redis: how long a cached structure lives after it was last written."""
+    accel_cache_bytes: int = Field(2 * 2**30, ge=0)
+    """Embedded: bytes of built accels kept in memory (least recently used dropped)."""
+    accel_ttl_s: int = Field(7 * 86400, ge=1)
+    """Redis: how long a cached accel lives after it was last written."""
     result_ttl_s: int = Field(86400, ge=1)
     """How long a finished render's state, tiles and PNG are kept (a live
     render's keys never expire under it)."""
@@ -96,7 +96,7 @@ class Settings(BaseSettings):
     once per batch."""
     job_timeout_s: int = Field(86400, ge=1)
     """RQ job timeout of one tracing slot, which runs until its render's todo list
-    is empty (the structure build happens inside one).  Dead workers are found by
+    is empty (the accel build happens inside one).  Dead workers are found by
     their leases, not by this."""
 
     @field_validator("api_keys", mode="before")

@@ -22,24 +22,24 @@ from worker.protocol import TRANSITION_LUA, RedisKeys, Status, decode_tile, spec
 
 _JSON_FIELDS = ("accel", "camera", "stats", "workers")
 _FLOAT_FIELDS = ("created", "first_start", "last_progress", "finished", "build_s", "trace_s", "stitch_s",
-                 "structure_build_s")
+                 "accel_build_s")
 _INT_FIELDS = ("tiles_total", "width", "height", "tile_size")
 
 
 def _cache_view(state: dict) -> tuple[bool | None, float]:
     """``(cache_hit, build_s)`` as the render's owner is told them.
 
-    Structures are shared across tenants (the point of the cache), but what
+    Accels are shared across tenants (the point of the cache), but what
     a tenant reads must not depend on another tenant's activity (issue 16,
-    item 5).  So a structure from the cache is a hit only for an owner that
+    item 5).  So an accel from the cache is a hit only for an owner that
     has had it before; to its first render of an owner new to it, the render
     reports the build that owner would have waited for (cache_hit False,
-    build_s the seconds the structure's build took), as if it had built it.
+    build_s the seconds the accel's build took), as if it had built it.
     The stores record the facts (``cache_hit``, ``owner_new``,
-    ``structure_build_s``); this is the one place they are combined."""
+    ``accel_build_s``); this is the one place they are combined."""
     hit = state.get("cache_hit")
     if hit and state.get("owner_new"):
-        return False, state.get("structure_build_s", 0.0)
+        return False, state.get("accel_build_s", 0.0)
     return hit, state.get("build_s", 0.0)
 
 
@@ -282,8 +282,8 @@ class RedisStore:
         """The hash of counters every worker and API process adds to (service.metrics)."""
         return self.keys.metrics()
 
-    def structure_keys(self, key: str) -> dict[str, str]:
-        return self.keys.structure(key)
+    def accel_keys(self, key: str) -> dict[str, str]:
+        return self.keys.accel(key)
 
     # scenes
     def add_scene(self, owner: str, sid: str, data: bytes, filename: str, meta: dict) -> bool:

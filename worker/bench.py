@@ -8,7 +8,7 @@ subprocesses, on a database it flushes (default 14: use a spare one).
 
 1. Overhead: every SPD scene found in --scenes is rendered 1 + --repeat
    times at size x size in tile x tile tiles (--accel, default the library
-   default); the renders after the first (structure warm in the worker) are
+   default); the renders after the first (accel warm in the worker) are
    measured and the median reported.  With one
    worker the tiles run back to back, so the wall time from the first tile's
    start to the last tile's end minus the summed trace time is everything the
@@ -22,7 +22,7 @@ subprocesses, on a database it flushes (default 14: use a spare one).
    are traced one after another.
 2. Linearity: a tiny scene rendered into 64 .. 4096 tiles; Redis commands
    (INFO commandstats) per tile must stay flat.
-3. Worker set-ups: the teapot's render (median of --repeat, structure warm)
+3. Worker set-ups: the teapot's render (median of --repeat, accel warm)
    with 1 worker on 1 thread, 1 worker on every core, and one worker per core
    on 1 thread each: the wall time (``total_s``) and its speedup over the
    first.
@@ -57,23 +57,22 @@ def _wait(client, redis, rid: str, timeout: float = 1800) -> dict:
 
 def _bare_tracer(path: Path, args):
     """A function that traces every tile of the benchmark's view here, with
-    no queue, and returns the summed seconds (the kernels warm, the structure
+    no queue, and returns the summed seconds (the kernels warm, the accel
     built once; the same view, options and accel as the service's render)."""
-    from core.accel.structure import DEFAULT_KIND, build_accel
-    from core.bench.timing import seconds
-    from core.render.tiles import num_threads, render_tile, tile_rects, warm_up
-    from core.scene.io import load_scene
+    from core import DEFAULT_KIND, build_accel
+    from core.bench import seconds
+    from core import num_threads, render_tile, tile_rects, warm_up, load_scene
 
     scene = load_scene(str(path))
     kind = args.accel or DEFAULT_KIND
-    structure = build_accel(scene, kind)
+    accel = build_accel(scene, kind)
     warm_up(kind)
     camera = scene.camera.with_size(args.size, args.size)
     rects = tile_rects(args.size, args.size, args.tile)
 
     def trace() -> float:
         with num_threads(1):  # as the measured worker (--threads 1)
-            return sum(seconds(lambda: render_tile(scene, structure, camera, *rect))[0] for rect in rects)
+            return sum(seconds(lambda: render_tile(scene, accel, camera, *rect))[0] for rect in rects)
 
     return trace
 
@@ -170,7 +169,7 @@ def main(argv=None) -> int:
                 body = {"accel": accel, "tile_size": args.tile, "camera": {"width": args.size, "height": args.size}}
                 bare_trace = _bare_tracer(path, args)
                 runs = []
-                for rep in range(1 + args.repeat):  # the first builds the structure and warms the worker
+                for rep in range(1 + args.repeat):  # the first builds the accel and warms the worker
                     rid = client.post(f"/v1/scenes/{sid}/renders", json=body).json()["render_id"]
                     done = _wait(client, redis, rid)
                     first, last = (float(v) for v in redis.hmget(client.app.state.store.render_key(rid),

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
         help="run a tile worker for `adagrid serve --redis`",
         description="Run an RQ worker that traces the render service's tiles.  It compiles (or loads from "
         "numba's cache) the kernels once at start, then runs every job in this process (RQ's SimpleWorker), "
-        "so kernels and recently used structures stay warm.  Run as many as you like, on any machine that "
+        "so kernels and recently used accels stay warm.  Run as many as you like, on any machine that "
         "reaches the Redis server.",
     )
     p.add_argument("--redis", metavar="URL", default=None,
@@ -120,7 +120,7 @@ def _serve(args, redis, name: str, every: float, threads: int, log) -> None:
     from rq import Queue
     from rq.serializers import JSONSerializer
 
-    from core.render.tiles import num_threads
+    from core import num_threads
     from worker.lease import Heartbeat
     from worker.tasks import STOPPING, warm_up
 

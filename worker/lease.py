@@ -1,6 +1,6 @@
 """Leases: keys with a TTL that this process renews while it works.
 
-A worker leases each unit it runs (a tile, the stitch, a structure build
+A worker leases each unit it runs (a tile, the stitch, an accel build
 lock).  A thread renews every held lease every ``ttl / 3``; when the process
 dies (SIGKILL, OOM) the renewals stop and the lease expires ``ttl`` later,
 which is how the service's watchdog knows the unit must run again.  The

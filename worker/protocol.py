@@ -28,9 +28,9 @@ Redis key layout (``P`` = ``Settings.key_prefix``, default ``adagrid:``):
   other owners do); the hash expires with its last owner's upload, or when its last owner deletes it
 - ``P render:{rid}``            hash, the render state: ``owner scene_id status tiles_total width height
   tile_size accel camera`` (JSON), ``created first_start last_progress finished`` (epoch s),
-  ``cache_hit`` ("1"/"0": the structure came from the cache or was built for this render; absent until
-  known), ``owner_new`` ("1" when this render was its owner's first to have the structure) and
-  ``structure_build_s`` (then: the seconds the structure's build took), ``build_s trace_s stitch_s``
+  ``cache_hit`` ("1"/"0": the accel came from the cache or was built for this render; absent until
+  known), ``owner_new`` ("1" when this render was its owner's first to have the accel) and
+  ``accel_build_s`` (then: the seconds the accel's build took), ``build_s trace_s stitch_s``
   (float s), ``error``, ``stats`` and ``workers`` (JSON: worker name -> tiles).  What a client is told
   of the cache is ``service.store.render_public``'s to decide
 - ``P render:{rid}:spec``       JSON job spec (``RenderSpec``), written once
@@ -48,9 +48,9 @@ Redis key layout (``P`` = ``Settings.key_prefix``, default ``adagrid:``):
 - ``P watchdog``                the lock of the one API process scanning at a time
 - ``P metrics``                 hash of the operator counters (fields below, meaning in service.metrics),
   never expires
-- ``P struct:{key}`` / ``P struct:{key}:lock``  the structure cache (service.cache.structure_key) and its build lock
-- ``P struct:{key}:build_s``    seconds the structure's build took; ``P struct:{key}:owners`` set of the owners
-  whose renders have had it (reset to the builder's when it is built).  Both expire with the structure
+- ``P struct:{key}`` / ``P struct:{key}:lock``  the accel cache (service.cache.accel_key) and its build lock
+- ``P struct:{key}:build_s``    seconds the accel's build took; ``P struct:{key}:owners`` set of the owners
+  whose renders have had it (reset to the builder's when it is built).  Both expire with the accel
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class Status(StrEnum):
     so they compare equal to, and are stored as, their values."""
 
     QUEUED = "queued"
-    BUILDING = "building"  #: its structure is being built
+    BUILDING = "building"  #: its accel is being built
     TRACING = "tracing"
     STITCHING = "stitching"
     DONE = "done"
@@ -115,10 +115,10 @@ class RenderKeys(TypedDict):
     png: str
     active: str
     metrics: str
-    structure: str
-    structure_lock: str
-    structure_build_s: str
-    structure_owners: str
+    accel: str
+    accel_lock: str
+    accel_build_s: str
+    accel_owners: str
 
 
 class RedisKeys:
@@ -131,7 +131,7 @@ class RedisKeys:
         return f"{self.prefix}scene:{sid}"
 
     def render(self, rid: str) -> dict[str, str]:
-        """Every key of one render (RenderKeys less the structure's)."""
+        """Every key of one render (RenderKeys less the accel's)."""
         base = f"{self.prefix}render:{rid}"
         return {
             "state": base,
@@ -147,11 +147,11 @@ class RedisKeys:
             "metrics": self.metrics(),
         }
 
-    def structure(self, key: str) -> dict[str, str]:
-        """The keys of cached structure ``key`` (service.cache.structure_key)."""
+    def accel(self, key: str) -> dict[str, str]:
+        """The keys of cached accel ``key`` (service.cache.accel_key)."""
         base = f"{self.prefix}struct:{key}"
-        return {"structure": base, "structure_lock": f"{base}:lock", "structure_build_s": f"{base}:build_s",
-                "structure_owners": f"{base}:owners"}
+        return {"accel": base, "accel_lock": f"{base}:lock", "accel_build_s": f"{base}:build_s",
+                "accel_owners": f"{base}:owners"}
 
     def active(self) -> str:
         return f"{self.prefix}renders:active"
@@ -180,7 +180,7 @@ class RenderSpec(TypedDict):
     version: int  #: SPEC_VERSION
     render_id: str
     scene_id: str  #: the upload
-    content_hash: str  #: its scene's: a stored structure must be of it
+    content_hash: str  #: its scene's: a stored accel must be of it
     scene_key: str  #: hash with the uploaded file ("data", "filename")
     camera: dict  #: core Camera fields (``camera_fields``)
     options: dict  #: RenderOptions.to_dict()
@@ -197,7 +197,7 @@ class RenderSpec(TypedDict):
     batch_s: float  #: trace time a batch of tiles aims at
     max_attempts: int
     result_ttl_s: int
-    structure_ttl_s: int
+    accel_ttl_s: int
     job_timeout_s: int
     #: the bucket bounds of the counters a worker adds to keys["metrics"]
     #: (service.metrics.spec_block); without it a worker counts nothing
@@ -315,7 +315,7 @@ def camera_public(camera: dict) -> dict:
 
 def camera_from_dict(camera: dict):
     """The core Camera of a camera dict (``camera_fields``)."""
-    from core.scene.model import Camera
+    from core import Camera
 
     return Camera(**camera_fields(camera))
 
@@ -323,7 +323,7 @@ def camera_from_dict(camera: dict):
 # -- the metrics hash's fields (what they count: service.metrics) ---------------------
 TILES = "tiles"  #: tiles traced
 RAYS = "rays"  #: their rays
-BUILDS = "builds"  #: structure builds stored
+BUILDS = "builds"  #: accel builds stored
 TILE_S = "tile_s"  #: histogram of tile trace seconds
 BUILD_S = "build_s"  #: histogram of build seconds
 
@@ -334,7 +334,7 @@ def render_field(status: str) -> str:
 
 
 def cache_field(result: str) -> str:
-    """Renders whose structure came from the cache (``"hit"``) or not (``"miss"``)."""
+    """Renders whose accel came from the cache (``"hit"``) or not (``"miss"``)."""
     return f"cache:{result}"
 
 
@@ -364,7 +364,7 @@ def tile_fields(seconds, rays: int, bounds) -> dict:
 
 
 def build_fields(seconds: float, bounds) -> dict:
-    """The field increments of one structure build of ``seconds``."""
+    """The field increments of one accel build of ``seconds``."""
     return {BUILDS: 1, sum_field(BUILD_S): float(seconds), bucket_field(BUILD_S, bucket(bounds, seconds)): 1}
 
 

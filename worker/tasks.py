@@ -16,7 +16,7 @@ little-endian C-order (h, w, 3) bytes, ``stats`` JSON, ``rect`` "x0,y0,x1,y1"
 
 Jobs run in the worker process itself (``adagrid worker`` uses RQ's
 SimpleWorker), so the process-wide state below -- parsed specs and scenes,
-and the in-memory structure LRU -- stays warm from job to job.
+and the in-memory accel LRU -- stays warm from job to job.
 """
 
 from __future__ import annotations
@@ -33,12 +33,12 @@ import numpy as np
 from rq import Queue, Retry, get_current_job
 from rq.serializers import JSONSerializer
 
-from core.errors import AdagridError, Cancelled
+from core import AdagridError, Cancelled
 from worker.lease import LeaseKeeper
 from worker.protocol import (LIVE, LRU, STITCH_FUNC, TERMINAL, TRACE_FUNC, TRANSITION_LUA, SpecError, Status,
                              build_fields, camera_from_dict, decode_tile, encode_tile, job_options, job_ttl_s,
                              render_field, spec_from_json, tile_fields)
-from worker.structures import fetch_or_build, record_owner
+from worker.accels import fetch_or_build, record_owner
 
 log = logging.getLogger("adagrid.worker")
 
@@ -49,7 +49,7 @@ log = logging.getLogger("adagrid.worker")
 #: with metric arguments).
 #: ARGV: 1 lease prefix, 2 tile prefix, 3 worker name, 4 lease ms, 5 result ttl s,
 #: 6 now (epoch s), 7 tiles of the render, 8 tiles to claim, 9 "1" when the
-#: structure is ready (a queued/building render becomes "tracing"), 10 summed
+#: accel is ready (a queued/building render becomes "tracing"), 10 summed
 #: trace seconds of the results, 11 k, then k metric arguments (field,
 #: increment pairs added to KEYS[5] with the results: ``_tile_metrics``), then
 #: 4 per result: index, rect "x0,y0,x1,y1", rgb bytes, stats JSON.
@@ -118,8 +118,7 @@ DEFAULT_BATCH_S = 0.02  #: trace time a batch aims at when the spec has no ``bat
 def warm_up() -> float:
     """Compile (or load from numba's cache) the render kernel and the builders
     of the default kind and the regular grid; seconds taken."""
-    from core.accel.structure import DEFAULT_KIND
-    from core.render.tiles import warm_up as warm_render
+    from core import DEFAULT_KIND, warm_up as warm_render
 
     return sum(warm_render(kind) for kind in dict.fromkeys((DEFAULT_KIND, "regular")))
 
@@ -127,11 +126,11 @@ def warm_up() -> float:
 class WorkerState:
     """What a warm worker keeps between jobs."""
 
-    def __init__(self, structure_bytes: int):
+    def __init__(self, accel_bytes: int):
         self.specs = LRU(64)  # spec key -> RenderSpec
         self.scenes = LRU(4)  # scene id -> Scene
-        self.structures = LRU(structure_bytes, lambda s: s.nbytes)
-        # Mean trace seconds per tile of the last slot, per structure and tile size,
+        self.accels = LRU(accel_bytes, lambda s: s.nbytes)
+        # Mean trace seconds per tile of the last slot, per accel and tile size,
         # so the next render of the scene starts with full batches.
         self.tile_s = LRU(256)
         self.leases = LeaseKeeper()
@@ -170,8 +169,7 @@ class WorkerState:
         return spec
 
     def scene(self, redis, spec: dict):
-        from core.scene.io import load_scene_bytes
-        from core.scene.nff import ACCEPTED
+        from core import load_scene_bytes, ACCEPTED
 
         scene = self.scenes.get(spec["scene_id"])
         if scene is None:
@@ -361,7 +359,7 @@ def _batch(script, spec: dict, name: str, results: list, claim: int, ready: bool
 
 class _Slot:
     """One tracing slot of a render (``trace_tiles``), step by step:
-    ``claim_first`` the first batch, ``prepare`` the scene and structure,
+    ``claim_first`` the first batch, ``prepare`` the scene and accel,
     ``run`` batch after batch (``step``), ``give_back`` what an error leaves
     claimed, ``close``.
 
@@ -378,7 +376,7 @@ class _Slot:
         # A batch's tiles trace on the pool's threads at once: about batch_s of
         # wall time is batch_s of trace time on each.
         self.target_s = float(spec.get("batch_s", DEFAULT_BATCH_S)) * STATE.trace_threads
-        self.seen = f"{self.keys['structure']}:{spec['tile_size']}"  #: STATE.tile_s's key
+        self.seen = f"{self.keys['accel']}:{spec['tile_size']}"  #: STATE.tile_s's key
         self.traced: list[int] = []
         self.traced_s = 0.0
         self.status: str | None = None  #: the render's, as the last batch write read it
@@ -389,7 +387,7 @@ class _Slot:
 
     def claim_first(self) -> str | None:
         """Claim the first batch (sized from the tile time this worker measured on
-        the same structure and tile size, else 1 tile); why the slot has nothing
+        the same accel and tile size, else 1 tile); why the slot has nothing
         to do, or None."""
         mean = STATE.tile_s.get(self.seen)
         self._first = batch_size(mean or 0.0, 0 if mean is None else 1, self.target_s)
@@ -400,24 +398,23 @@ class _Slot:
         return None if first.claimed else "no tiles left"
 
     def prepare(self) -> None:
-        """The scene and structure (this worker's memory, else Redis, else built
+        """The scene and accel (this worker's memory, else Redis, else built
         once under the lock), camera, options and tiles; then the first
         look-ahead claim, which also moves the render to "tracing"."""
-        from core.render.options import RenderOptions
-        from core.render.tiles import render_tile, tile_rects
+        from core import RenderOptions, render_tile, tile_rects
 
         self._render_tile = render_tile
         redis, spec, keys = self.redis, self.spec, self.keys
         self.scene = STATE.scene(redis, spec)
-        self.structure, built, _ = fetch_or_build(
-            redis, spec, self.scene, STATE.structures, STATE.leases,
+        self.accel, built, _ = fetch_or_build(
+            redis, spec, self.scene, STATE.accels, STATE.leases,
             on_build=lambda: _transition(redis, keys["state"], Status.BUILDING, (Status.QUEUED,)),
             live=LIVE,  # a cancel (or a failure elsewhere) stops the build: nothing stored
             stopping=STOPPING,  # and so does a warm shutdown (SIGTERM): another worker builds
             on_store=lambda pipe, seconds: (record_owner(redis, spec, seconds, client=pipe),
                                             _count(pipe, spec, _build_metrics(spec, seconds))),
         )
-        if not built:  # a build recorded its render's cache facts as it stored the structure
+        if not built:  # a build recorded its render's cache facts as it stored the accel
             record_owner(redis, spec)
         self.camera, self.options = camera_from_dict(spec["camera"]), RenderOptions.from_dict(spec["options"])
         self.rects = tile_rects(int(spec["width"]), int(spec["height"]), int(spec["tile_size"]))
@@ -430,7 +427,7 @@ class _Slot:
             return None
         x0, y0, x1, y1 = self.rects[index]
         t0 = time.perf_counter()
-        rgb, stats = self._render_tile(self.scene, self.structure, self.camera, x0, y0, x1, y1, self.options)
+        rgb, stats = self._render_tile(self.scene, self.accel, self.camera, x0, y0, x1, y1, self.options)
         return TileResult(index, self.rects[index], rgb, stats, time.perf_counter() - t0)
 
     def run(self) -> None:
@@ -489,7 +486,7 @@ def trace_tiles(spec_key: str) -> dict:
     (the kernels release the GIL), so a slot holds the batch it traces plus
     the one claimed ahead, each tile under its own lease.  Batches are sized
     by ``batch_size`` to about ``spec["batch_s"]`` of trace time (the first
-    ones from the tile time this worker measured on the same structure and
+    ones from the tile time this worker measured on the same accel and
     tile size, else 1 tile), so progress and cancellation are seen every
     batch.  The worker whose batch completes the set enqueues the stitch."""
     redis = _redis()
@@ -518,7 +515,7 @@ def trace_tiles(spec_key: str) -> dict:
 
 def _slot_stopped(redis, spec: dict, err: BaseException) -> dict | None:
     """What a slot stopped by ``err`` returns, its claimed tiles given back:
-    the render no longer wanting the structure (Cancelled) is a stop, not a
+    the render no longer wanting the accel (Cancelled) is a stop, not a
     failure; the user's input (AdagridError) fails the render, as retrying
     cannot help; anything else fails it on the job's last attempt and is
     raised again (None) for RQ to retry."""
@@ -579,7 +576,7 @@ class _StoredTiles:
         self.stats, self.missing, self.by = None, [], {}
 
     def __iter__(self):
-        from core.render.stats import merge_stats
+        from core import merge_stats
 
         for start in range(0, self.n, _PIPELINE_TILES):
             pipe = self.redis.pipeline(transaction=False)
@@ -601,8 +598,7 @@ def stitch(spec_key: str) -> dict:
 
     A tile whose result is missing (expired, evicted) is marked not done and
     enqueued again; its completion enqueues the stitch anew."""
-    from core.render.image import png_bytes
-    from core.render.tiles import stitch_tiles
+    from core import png_bytes, stitch_tiles
 
     redis = _redis()
     spec, ended = _start_job(redis, spec_key)

@@ -1,6 +1,6 @@
 """The README's viewer screenshots: ``adagrid serve`` (embedded) on a free
 port, the system's Chromium through Playwright, the sphereflake and the
-teapot in a stadium uploaded through the page, the structure overlay on.
+teapot in a stadium uploaded through the page, the accel overlay on.
 
     python benchmarks/viewer/screenshots.py [--chromium /usr/bin/chromium]
 

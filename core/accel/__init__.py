@@ -1,5 +1,5 @@
-"""Acceleration structures (one module per structure) and the shared traversal kernels."""
+"""Acceleration structures ("accels"), one module per kind, and the shared traversal kernels."""
 
-from core.accel.structure import BUILDERS, DEFAULT_KIND, Structure, accel_params, build_accel
+from core.accel.factory import BUILDERS, DEFAULT_KIND, Accel, accel_params, build_accel
 
-__all__ = ["BUILDERS", "DEFAULT_KIND", "Structure", "accel_params", "build_accel"]
+__all__ = ["BUILDERS", "DEFAULT_KIND", "Accel", "accel_params", "build_accel"]

@@ -12,7 +12,7 @@ still finds its primitive listed there, so no hit is lost at voxel boundaries::
 
     eps = EPS_EXTENT * (largest edge of the box) + EPS_COORD * (largest |coordinate|)
 
-(core.accel._robust.pad_of, the padding rule of every structure's boxes, with
+(core.accel._robust.pad_of, the padding rule of every accel's boxes, with
 the constants and the error analysis behind them.)
 
 The first term is scale-aware in the grid's own size (a few ulps of the voxel
@@ -429,7 +429,7 @@ def fill_cells(item_boxes, grid_box, res, eps: float | None = None, shapes=None)
 def check_grid_accel(accel, n_prims: int) -> None:
     """Check a grid hierarchy's invariants (layout.py); ValueError naming the
     first broken one.  Cheap enough for every build in tests and for every
-    structure read from bytes, so a kernel never indexes out of bounds."""
+    accel read from bytes, so a kernel never indexes out of bounds."""
     G = accel.grid_box.shape[0]
     C = accel.cell_start.shape[0] - 1
     M = accel.items.shape[0]

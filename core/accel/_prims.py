@@ -4,7 +4,7 @@ Every kernel takes the ray as scalars ``(ox, oy, oz, dx, dy, dz)`` (``d`` need
 not be unit length; t is measured in units of ``d``) and an open interval
 ``(tmin, tmax)``, and returns the hit's t inside it, or ``inf``.  The t a
 kernel returns depends only on the primitive and the ray, never on the
-interval, so every structure that tests a primitive gets bit-identical t values
+interval, so every accel that tests a primitive gets bit-identical t values
 (that is what makes "nearest hit equals brute force" exact).
 
 - ``hit_triangle``: watertight (Woop, Benthin & Wald, "Watertight Ray/Triangle

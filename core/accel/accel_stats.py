@@ -2,7 +2,7 @@
 columns of Klimaszewski & Sederberg's Tables 1-3: grids per kind and level,
 depth, voxels, references, occupancy moments and nonuniformity, memory.
 
-Occupancy is counted over the leaf level of the structure: the primitives a
+Occupancy is counted over the leaf level of the accel: the primitives a
 voxel lists directly (a voxel that handed its primitives to a subvoxel grid
 counts only those left in it; child-grid entries are not primitives).  Its
 distribution is taken over the voxels listing at least one primitive.
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.accel.layout import KIND_BRUTE, KIND_BVH, KIND_GRID, Accel
+from core.accel.layout import KIND_BRUTE, KIND_BVH, KIND_GRID, AccelArrays
 
 
 def occupancy_moments(counts) -> dict:
@@ -39,7 +39,7 @@ def occupancy_moments(counts) -> dict:
                 nonuniformity=sd / mean if mean > 0 else 0.0)
 
 
-def grid_parents(accel: Accel) -> np.ndarray:
+def grid_parents(accel: AccelArrays) -> np.ndarray:
     """int64 (G,): the grid listing each grid (-1 for the root and unlisted grids)."""
     G = len(accel.grid_box)
     ncell = np.prod(accel.grid_res, axis=1)
@@ -52,8 +52,8 @@ def grid_parents(accel: Accel) -> np.ndarray:
     return parent
 
 
-def structure_stats(accel: Accel, n_prims: int | None = None) -> dict:
-    """Statistics (JSON-ready dict) of any Accel; the grid columns for KIND_GRID.
+def accel_stats(accel: AccelArrays, n_prims: int | None = None) -> dict:
+    """Statistics (JSON-ready dict) of any AccelArrays; the grid columns for KIND_GRID.
 
     Keys for grids: ``grids``, ``local_grids`` (level-0 grids below the
     root), ``subvoxel_grids`` {level: count}, ``depth`` (grids on the longest
@@ -109,24 +109,24 @@ def structure_stats(accel: Accel, n_prims: int | None = None) -> dict:
     return out
 
 
-def build_report(structure) -> dict:
-    """Everything known about a built core.accel.structure.Structure: its kind,
+def build_report(accel) -> dict:
+    """Everything known about a built core.accel.factory.Accel: its kind,
     parameters, the builder's own stats (stage times, orphans, peak bytes) and
-    structure_stats, as one JSON-ready dict."""
-    stats = structure_stats(structure.accel, structure.n_prims)
-    build = {k: _jsonable(v) for k, v in structure.stats.items()}
+    accel_stats, as one JSON-ready dict."""
+    stats = accel_stats(accel.arrays, accel.n_prims)
+    build = {k: _jsonable(v) for k, v in accel.stats.items()}
     stage = {k[len("time_"):-2]: v for k, v in build.items() if k.startswith("time_") and k.endswith("_s")}
     return {
-        "kind": structure.kind,
-        "params": {k: _jsonable(v) for k, v in structure.params.items()},
-        "n_prims": structure.n_prims,
-        "scene_hash": structure.scene_hash,
+        "kind": accel.kind,
+        "params": {k: _jsonable(v) for k, v in accel.params.items()},
+        "n_prims": accel.n_prims,
+        "scene_hash": accel.scene_hash,
         "build_s": build.get("build_s"),
         "stage_s": stage,
         "orphans": build.get("orphans", 0),
         "peak_build_bytes": build.get("peak_build_bytes", stats["kept_bytes"]),
         "builder": build,
-        "structure": stats,
+        "accel": stats,
     }
 
 

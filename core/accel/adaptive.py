@@ -41,8 +41,8 @@ from core.accel import _collapse, _insertion, _merge
 from core.accel._grid_build import (
     MAX_CELLS, MAX_REFS_PER_ITEM, fit_refs, grid_resolution, pad_box, pad_epsilon, scene_shapes,
 )
-from core.accel.adaptive_invariants import check_structure
-from core.accel.layout import KIND_GRID, STACK, Accel, make_accel
+from core.accel.adaptive_invariants import check_accel
+from core.accel.layout import KIND_GRID, STACK, AccelArrays, make_accel
 from core.accel.params import Flag, Number, Whole, checked
 from core.errors import stop_if
 
@@ -64,8 +64,8 @@ def build(
     merge_by_density: bool = True,
     big_item: float = 0.25,
     cancelled=None,
-) -> tuple[Accel, dict]:
-    """Build adaptive grids over ``scene``; returns (Accel of KIND_GRID, stats).
+) -> tuple[AccelArrays, dict]:
+    """Build adaptive grids over ``scene``; returns (AccelArrays of KIND_GRID, stats).
 
     Parameters (the paper's defaults):
 
@@ -98,7 +98,7 @@ def build(
       teapot) out of a big sparse box that contains it (a field quad of a
       stadium), which Eq. 1 alone merges (ratio ~1 < f) into one grid
       voxelized for the sparse box.  Measured on every scene of
-      core.bench.paper_tables: factors 4 to 30 all give the same structures
+      core.bench.paper_tables: factors 4 to 30 all give the same accels
       on the SPD scenes and space, and the stadium's N_IT drops from 680 to
       ~11; a factor f (2) is too strict where primitive sizes vary (a
       sphereflake's child sphere never joins its parent: N_IT 8.6 -> 12.7).
@@ -114,7 +114,7 @@ def build(
     ``peak_build_bytes`` (an estimate: the largest sum of the arrays alive at
     once during the build).
 
-    ``cancelled`` (core.accel.structure.BUILD_HOOKS, not a parameter) is asked
+    ``cancelled`` (core.accel.factory.BUILD_HOOKS, not a parameter) is asked
     after every step, merge pass and local grid; once it returns true the
     build raises core.errors.Cancelled.
     """
@@ -211,7 +211,7 @@ def build(
     stats["peak_build_bytes"] = peak.value
     clock.lap("time_voxelize_s")
     if os.environ.get("ADAGRID_DEBUG"):
-        check_structure(accel, scene, max_cells=max_cells)
+        check_accel(accel, scene, max_cells=max_cells)
     return accel, stats
 
 
@@ -325,7 +325,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
              big_item, cancelled=None):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
-    and their subvoxel grids into one Accel.  shapes: the scene's (tri, sph,
+    and their subvoxel grids into one AccelArrays.  shapes: the scene's (tri, sph,
     cone) (_grid_build.scene_shapes).  ``cancelled`` (build's) is asked
     before every local grid."""
     tri, sph, cone = shapes

@@ -1,7 +1,7 @@
-"""The invariant checker of adaptive-grid structures (core.accel.adaptive):
-``check_structure`` walks a built grid hierarchy and raises StructureError
+"""The invariant checker of adaptive-grid accels (core.accel.adaptive):
+``check_accel`` walks a built grid hierarchy and raises InvariantError
 at the first invariant of core.accel.layout that exact traversal relies on
-and the structure breaks.  Meant for tests and ``ADAGRID_DEBUG=1`` builds
+and the accel breaks.  Meant for tests and ``ADAGRID_DEBUG=1`` builds
 (core.accel.adaptive.build runs it then): plain Python and numpy, O(references).
 """
 
@@ -12,11 +12,11 @@ import math
 import numpy as np
 
 from core.accel._robust import EPS_COORD
-from core.accel.layout import KIND_GRID, STACK, Accel
+from core.accel.layout import KIND_GRID, STACK, AccelArrays
 
 
-class StructureError(AssertionError):
-    """An adaptive-grid structure breaks an invariant of core.accel.layout (a bug, not a user mistake)."""
+class InvariantError(AssertionError):
+    """An adaptive-grid accel breaks an invariant of core.accel.layout (a bug, not a user mistake)."""
 
 
 def _surface_points(scene, p: int, k: int = 8) -> np.ndarray:
@@ -49,9 +49,9 @@ def _surface_points(scene, p: int, k: int = 8) -> np.ndarray:
     return c + r * np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
 
 
-def check_structure(accel: Accel, scene, *, max_cells: int | None = None) -> None:
+def check_accel(accel: AccelArrays, scene, *, max_cells: int | None = None) -> None:
     """Check the grid-hierarchy invariants that exact traversal relies on;
-    raise StructureError naming the first one broken.
+    raise InvariantError naming the first one broken.
 
     - table shapes, voxels per axis >= 1, grid_cell0 the running sum of the
       voxel counts, cell_start monotone from 0 to len(items), total voxels
@@ -71,7 +71,7 @@ def check_structure(accel: Accel, scene, *, max_cells: int | None = None) -> Non
     Meant for tests and ``ADAGRID_DEBUG=1`` builds: Python loops, O(references).
     """
     def fail(msg):
-        raise StructureError(f"adaptive grid structure: {msg}")
+        raise InvariantError(f"adaptive grid accel: {msg}")
 
     if int(accel.kind[0]) != KIND_GRID:
         fail(f"kind {int(accel.kind[0])} is not KIND_GRID")

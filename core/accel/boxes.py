@@ -1,5 +1,5 @@
-"""The boxes of a built structure, for drawing it: every grid of a grid
-hierarchy, or the BVH's nodes down to a depth.  Pure numpy over the Accel's
+"""The boxes of a built accel, for drawing it: every grid of a grid
+hierarchy, or the BVH's nodes down to a depth.  Pure numpy over the accel's
 arrays (core.accel.layout), shallowest boxes first.
 
 ``Boxes`` fields, one row per box, n <= max_boxes:
@@ -12,7 +12,7 @@ arrays (core.accel.layout), shallowest boxes first.
 - ``level``   int64 (n,): ``grid_level`` (0 local grid, k >= 1 subvoxel grid
   k levels below its local grid); a BVH node's depth again
 - ``res``     int64 (n, 3): ``grid_res``; zeros for BVH nodes
-- ``total``   boxes the structure has (every grid; the BVH's nodes down to ``bvh_depth``)
+- ``total``   boxes the accel has (every grid; the BVH's nodes down to ``bvh_depth``)
 - ``truncated`` True when rows past ``max_boxes`` were left out (the deepest ones)
 """
 
@@ -22,10 +22,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core.accel.layout import KIND_BVH, KIND_GRID, Accel
+from core.accel.layout import KIND_BVH, KIND_GRID, STACK, AccelArrays
 
 MAX_BOXES = 20_000  #: default bound on the boxes returned: about 1.5 MB of JSON
 BVH_DEPTH = 10  #: default depth of the BVH nodes returned (2**11 - 1 nodes at most)
+MAX_BVH_DEPTH = STACK  #: no BVH node is deeper (the build keeps every leaf above the traversal stack)
 
 
 class Boxes(NamedTuple):
@@ -38,7 +39,7 @@ class Boxes(NamedTuple):
     truncated: bool
 
 
-def grid_parents(accel: Accel) -> np.ndarray:
+def grid_parents(accel: AccelArrays) -> np.ndarray:
     """int64 (G,): the grid whose voxels list grid g (-1 for the root, grid 0)."""
     G = len(accel.grid_res)
     nvox = np.prod(accel.grid_res, axis=1)
@@ -61,11 +62,11 @@ def _depths(parent: np.ndarray) -> np.ndarray:
     return depth
 
 
-def structure_boxes(accel: Accel, max_boxes: int = MAX_BOXES, bvh_depth: int = BVH_DEPTH) -> Boxes:
+def accel_boxes(accel: AccelArrays, max_boxes: int = MAX_BOXES, bvh_depth: int = BVH_DEPTH) -> Boxes:
     """The boxes of ``accel``, shallowest first (see the module doc); empty for
-    a structure without boxes (brute force)."""
+    an accel without boxes (brute force)."""
     if max_boxes < 0 or bvh_depth < 0:
-        raise ValueError("structure_boxes: max_boxes and bvh_depth must be >= 0")
+        raise ValueError("accel_boxes: max_boxes and bvh_depth must be >= 0")
     kind = int(accel.kind[0])
     if kind == KIND_GRID:
         G = len(accel.grid_res)

@@ -4,7 +4,7 @@ Built as pbrt's BVHAggregate is (binned SAH over centroids on the axis of
 largest centroid extent, then flattened depth-first into linear nodes), but
 in one iterative numba kernel that writes the flat arrays directly.  Traversal
 uses the same primitive tests, box test and statistics as every other
-structure (core.accel._bvh_kernels.bvh_traverse via core.accel._traverse).
+accel (core.accel._bvh_kernels.bvh_traverse via core.accel._traverse).
 
 Encoding (core.accel.layout): ``node_box`` float64 (N, 6); ``node_info`` int64
 (N, 3), an inner node is (-1, right child, split axis) with its left child the
@@ -19,12 +19,12 @@ import numpy as np
 
 from core.accel._bvh_kernels import MAX_LEAF, build_kernel
 from core.accel._robust import pad_of
-from core.accel.layout import KIND_BVH, STACK, Accel, make_accel
+from core.accel.layout import KIND_BVH, STACK, AccelArrays, make_accel
 from core.accel.params import Number, Whole, checked
 
 def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 0.5, cancelled=None):
-    """Build a binned-SAH BVH over ``scene``; returns (Accel, stats dict).
-    The tree is one kernel call, so ``cancelled`` (core.accel.structure.BUILD_HOOKS)
+    """Build a binned-SAH BVH over ``scene``; returns (AccelArrays, stats dict).
+    The tree is one kernel call, so ``cancelled`` (core.accel.factory.BUILD_HOOKS)
     goes unused here: build_accel asks it before and after.
 
     - ``leaf_size``: a node of at most this many primitives becomes a leaf.
@@ -56,7 +56,7 @@ def build(scene, *, leaf_size: int = 4, bins: int = 16, traversal_cost: float = 
     return accel, stats
 
 
-def bvh_stats(accel: Accel, *, traversal_cost: float = 0.5, max_depth: int | None = None) -> dict:
+def bvh_stats(accel: AccelArrays, *, traversal_cost: float = 0.5, max_depth: int | None = None) -> dict:
     """Shape of a built BVH: node and leaf counts, depth, leaf sizes, SAH cost."""
     info = accel.node_info
     box = accel.node_box
@@ -78,7 +78,7 @@ def bvh_stats(accel: Accel, *, traversal_cost: float = 0.5, max_depth: int | Non
     }
 
 
-def node_depths(accel: Accel) -> np.ndarray:
+def node_depths(accel: AccelArrays) -> np.ndarray:
     """int64 (N,): depth of every node (root 0), from the flat encoding."""
     info = accel.node_info
     depth = np.zeros(len(info), np.int64)
@@ -89,7 +89,7 @@ def node_depths(accel: Accel) -> np.ndarray:
     return depth
 
 
-def check_bvh(accel: Accel, prim_bounds: np.ndarray) -> None:
+def check_bvh(accel: AccelArrays, prim_bounds: np.ndarray) -> None:
     """Check the encoding's invariants against the primitive boxes (n, 6);
     raise AssertionError naming the first broken one.
 

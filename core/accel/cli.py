@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from core.accel.accel_stats import build_report
-from core.accel.structure import accel_params, build_accel
+from core.accel.factory import accel_params, build_accel
 from core.errors import AdagridError
 
 #: Accel kinds ``adagrid build`` offers.
@@ -31,7 +31,7 @@ def register(subparsers) -> None:
                     "print a summary and optionally write all statistics as JSON.",
     )
     p.add_argument("scene", metavar="SCENE", help="scene file (NFF, OBJ, PLY, STL, OFF, glTF/GLB)")
-    p.add_argument("--accel", choices=KINDS, default="adaptive", help="structure to build (default adaptive)")
+    p.add_argument("--accel", choices=KINDS, default="adaptive", help="accel to build (default adaptive)")
     p.add_argument("--f", type=float, default=None, help="merge factor of Eq. 1 (adaptive; default 2)")
     p.add_argument("--m", type=float, default=None, help="size bound of Eq. 2 and 3 (adaptive; default 0.1)")
     p.add_argument("--max-objects", type=int, default=None, dest="max_objects",
@@ -66,8 +66,8 @@ def _build(args) -> int:
     t0 = time.perf_counter()
     scene = load_scene(args.scene, format=args.format)
     load_s = time.perf_counter() - t0
-    structure = build_accel(scene, args.accel, **given)
-    report = build_report(structure)
+    accel = build_accel(scene, args.accel, **given)
+    report = build_report(accel)
     report["scene"] = str(args.scene)
     report["load_s"] = load_s
     print(summary(report))
@@ -83,7 +83,7 @@ def _build(args) -> int:
 
 def summary(report: dict) -> str:
     """The human summary of a build_report dict, a few aligned lines."""
-    s = report["structure"]
+    s = report["accel"]
     occ = s.get("occupancy", {})
     sub = s.get("subvoxel_grids", {})
     lines = [

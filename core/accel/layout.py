@@ -1,7 +1,7 @@
 """Array layouts that the kernels read: the scene's geometry and every
 acceleration structure, as named tuples of plain contiguous arrays.
 
-The same tuples are what the structure cache stores as bytes and what tests
+The same tuples are what the accel cache stores as bytes and what tests
 inspect.  Changing an encoding here means bumping ``FORMAT_VERSION``.
 
 Geometry (from ``geometry_of(scene)``), global primitive order triangles,
@@ -15,7 +15,7 @@ spheres, cones (see core.scene.model):
 - ``cone``         float64 (nc, 8) base xyz, base r, apex xyz, apex r
 - ``cone_inside``  uint8 (nc,)
 
-Accel (one tuple type for every kind, so every kernel compiles once; fields a
+AccelArrays (one tuple type for every kind, so every kernel compiles once; fields a
 kind does not use are empty arrays):
 
 - ``kind``        int64 (1,): KIND_BRUTE, KIND_GRID or KIND_BVH.
@@ -73,7 +73,7 @@ STAT_TESTS_CONE = 2
 STAT_STEPS = 3  #: voxels (or BVH nodes) visited: Havran's N_TS
 STAT_EMPTY = 4  #: empty voxels visited
 STAT_GRID_ENTRIES = 5  #: grids entered, root included: Havran's N_BIT
-STAT_QUERIES = 6  #: rays traced through the structure
+STAT_QUERIES = 6  #: rays traced through the accel
 NSTATS = 8
 STAT_NAMES = (
     "tests_triangle", "tests_sphere", "tests_cone", "traversal_steps",
@@ -91,7 +91,7 @@ class Geometry(NamedTuple):
     cone_inside: np.ndarray
 
 
-class Accel(NamedTuple):
+class AccelArrays(NamedTuple):
     kind: np.ndarray
     grid_box: np.ndarray
     grid_res: np.ndarray
@@ -137,8 +137,8 @@ def grid_cells(grid_box: np.ndarray, grid_res: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([cs, inv], axis=1), dtype=np.float64)
 
 
-def make_accel(kind: int, **arrays) -> Accel:
-    """An Accel with the given fields and empty arrays for the rest
+def make_accel(kind: int, **arrays) -> AccelArrays:
+    """An AccelArrays with the given fields and empty arrays for the rest
     (``grid_cell`` is always derived, never given)."""
     empty = dict(
         grid_box=np.zeros((0, 6)),
@@ -160,4 +160,4 @@ def make_accel(kind: int, **arrays) -> Accel:
         want = np.float64 if name in ("grid_box", "node_box") else np.int64
         fields[name] = np.ascontiguousarray(a, dtype=want)
     fields["grid_cell"] = grid_cells(fields["grid_box"], fields["grid_res"]) if len(fields["grid_res"]) else np.zeros((0, 6))
-    return Accel(**fields)
+    return AccelArrays(**fields)

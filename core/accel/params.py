@@ -1,11 +1,11 @@
 """Build parameters: what each one accepts, declared once.
 
-Each builder module (core.accel.structure.BUILDERS) declares ``PARAMS``, its
+Each builder module (core.accel.factory.BUILDERS) declares ``PARAMS``, its
 build parameters by name, each a spec below (Number, Whole, Flag, Choice), and
 ``check_params(**params) -> dict``, which runs them (``checked``): every
 parameter checked and normalised (numbers as float or int, flags as bool),
 raising ParamError that names the parameter and the range it wants.  ``build``
-calls it, and so does ``core.accel.structure.resolve_params``, which the
+calls it, and so does ``core.accel.factory.resolve_params``, which the
 service runs when a render is requested, so a bad value is a 422 at once,
 never a failed build on a worker.  The same specs give the JSON Schema the
 service publishes (``json_schema``), so the documented range is the checked one.

@@ -32,7 +32,7 @@ from numba import njit, prange
 from core._jit import INLINE, JIT, KERNEL, PJIT
 from core._parallel import schedule
 from core.accel._traverse import any_hit, closest_hit, new_scratch
-from core.accel.layout import NSTATS, Accel, geometry_of
+from core.accel.layout import NSTATS, AccelArrays, geometry_of
 from core.errors import AdagridError
 
 TINY = 2.0**-1022  #: smallest normal float64: rescaled direction components below it count as 0
@@ -153,23 +153,23 @@ def _first_bad_ray(o, d):
     return -1, 0
 
 
-def accel_of(scene, structure, caller: str = "intersect") -> Accel:
-    """The Accel tuple of ``structure``, the Structure that
-    ``build_accel(scene, kind)`` returned, checked against ``scene`` (its
-    primitive count and content hash): the one rule of every query and
-    render entry point.  A bare Accel is refused, as it cannot be checked.
-    ``caller`` starts the error message."""
-    accel = getattr(structure, "accel", None)
-    if not isinstance(accel, Accel):
-        got = "its .accel alone, which cannot be checked against the scene" if isinstance(structure, Accel) \
-            else f"a {type(structure).__name__}"
-        raise AdagridError(f"{caller}: pass the Structure that core.build_accel(scene, kind) returned, not {got}")
-    if structure.n_prims != scene.n_prims or structure.scene_hash != scene.content_hash():
+def arrays_of(scene, accel, caller: str = "intersect") -> AccelArrays:
+    """The arrays of ``accel``, the Accel that ``build_accel(scene, kind)``
+    returned, checked against ``scene`` (its primitive count and content
+    hash): the one rule of every query and render entry point.  Bare
+    AccelArrays are refused, as they cannot be checked.  ``caller`` starts the
+    error message."""
+    arrays = getattr(accel, "arrays", None)
+    if not isinstance(arrays, AccelArrays):
+        got = "its .arrays alone, which cannot be checked against the scene" if isinstance(accel, AccelArrays) \
+            else f"a {type(accel).__name__}"
+        raise AdagridError(f"{caller}: pass the Accel that core.build_accel(scene, kind) returned, not {got}")
+    if accel.n_prims != scene.n_prims or accel.scene_hash != scene.content_hash():
         raise AdagridError(
-            f"{caller}: the structure was built for another scene; build it for this one with "
+            f"{caller}: the accel was built for another scene; build it for this one with "
             "core.build_accel(scene, kind)"
         )
-    return accel
+    return arrays
 
 
 def _rays(origins, directions, tmin, tmax):
@@ -210,7 +210,7 @@ def _add_counters(counters, worker_counters):
         counters += worker_counters.sum(axis=0)
 
 
-def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
     """Nearest hits as global primitive indices.
 
     ``origins``, ``directions`` float (n, 3) (directions need not be unit:
@@ -219,7 +219,7 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     arrays, a hit counts in the open interval (tmin, tmax).  Returns
     ``(t float64 (n,), prim int64 (n,))``, (inf, -1) on a miss.  ``counters``:
     an optional int64 (NSTATS,) array the STAT_* counts are added to."""
-    accel = accel_of(scene, structure)
+    arrays = arrays_of(scene, accel)
     _check_counters(counters)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
@@ -229,30 +229,30 @@ def intersect_prims(scene, structure, origins, directions, tmin=0.0, tmax=np.inf
     chunk, worker_counters = schedule(n, NSTATS)
     if n:
         if len(worker_counters) == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
-            _closest_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1,
+            _closest_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, 0, 1,
                             out_t, out_p, worker_counters[0])
         else:
-            _closest_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out_t, out_p,
+            _closest_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out_t, out_p,
                             worker_counters)
     _add_counters(counters, worker_counters)
     return out_t, out_p
 
 
-def intersect(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def intersect(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
     """Nearest hits: ``(t float64 (n,), source int64 (n,))`` with source the
     scene's source primitive (``scene.prim_source``) hit, (inf, -1) on a
     miss.  Arguments as ``intersect_prims``."""
-    t, p = intersect_prims(scene, structure, origins, directions, tmin, tmax, counters=counters)
+    t, p = intersect_prims(scene, accel, origins, directions, tmin, tmax, counters=counters)
     src = np.full(len(p), -1, np.int64)
     hit = p >= 0
     src[hit] = scene.prim_source[p[hit]]
     return t, src
 
 
-def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def occluded(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
     """Shadow query: bool (n,), True where anything is hit in (tmin, tmax).
     Arguments as ``intersect_prims``."""
-    accel = accel_of(scene, structure, "occluded")
+    arrays = arrays_of(scene, accel, "occluded")
     _check_counters(counters)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
@@ -261,9 +261,9 @@ def occluded(scene, structure, origins, directions, tmin=0.0, tmax=np.inf, *, co
     chunk, worker_counters = schedule(n, NSTATS)
     if n:
         if len(worker_counters) == 1:
-            _any_worker(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, 0, 1, out,
+            _any_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, 0, 1, out,
                         worker_counters[0])
         else:
-            _any_kernel(geom, accel, scene.n_prims, len(accel.grid_box), o, d, lo, hi, chunk, out, worker_counters)
+            _any_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out, worker_counters)
     _add_counters(counters, worker_counters)
     return out

@@ -48,8 +48,8 @@ def check_params(**params) -> dict:
 
 def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS,
           cancelled=None) -> tuple:
-    """(Accel of kind KIND_GRID with one grid, stats dict).  ``cancelled``
-    (core.accel.structure.BUILD_HOOKS) is asked before the binning.
+    """(AccelArrays of kind KIND_GRID with one grid, stats dict).  ``cancelled``
+    (core.accel.factory.BUILD_HOOKS) is asked before the binning.
 
     stats: ``resolution`` [rx, ry, rz], ``voxels``, ``nonempty_voxels``,
     ``references`` (item list length), ``memory_bytes``."""

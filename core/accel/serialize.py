@@ -1,4 +1,4 @@
-"""A Structure as bytes and back, for the structure cache (never pickle).
+"""An Accel as bytes and back, for the accel cache (never pickle).
 
 Format (all integers little-endian)::
 
@@ -9,13 +9,13 @@ Format (all integers little-endian)::
             fields [{name, dtype, shape, offset, nbytes}], offsets relative
             to the start of the data section
     zero padding to a multiple of 8
-    data    the Accel's arrays, C order, little-endian, each 8-byte aligned
+    data    the AccelArrays' arrays, C order, little-endian, each 8-byte aligned
     32 bytes SHA-256 of everything before it
 
 Reading checks, in order: length, magic, version, checksum, header JSON, field
-table (exactly the Accel's fields, dtypes float64/int64, offsets inside the
-data), then the structure's own invariants, so a foreign, truncated, corrupt
-or other-version blob raises ``CorruptStructure`` and never reaches a kernel.
+table (exactly the AccelArrays' fields, dtypes float64/int64, offsets inside the
+data), then the accel's own invariants, so a foreign, truncated, corrupt
+or other-version blob raises ``CorruptAccel`` and never reaches a kernel.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import struct
 import numpy as np
 
 from core.accel._grid_build import check_grid_accel
-from core.accel.layout import FORMAT_VERSION, KIND_BRUTE, KIND_BVH, KIND_GRID, Accel
-from core.accel.structure import Structure
+from core.accel.layout import FORMAT_VERSION, KIND_BRUTE, KIND_BVH, KIND_GRID, AccelArrays
+from core.accel.factory import Accel
 from core.errors import AdagridError
 
 MAGIC = b"ADAGRID"
@@ -37,9 +37,9 @@ _DIGEST = 32
 _DTYPES = {"<f8": np.float64, "<i8": np.int64}
 
 
-class CorruptStructure(AdagridError):
-    """Bytes that are not a structure this version can read; the message says
-    what was wrong.  The fix is to rebuild the structure from its scene."""
+class CorruptAccel(AdagridError):
+    """Bytes that are not an accel this version can read; the message says
+    what was wrong.  The fix is to rebuild the accel from its scene."""
 
 
 def _json_default(value):
@@ -53,19 +53,19 @@ def _json_default(value):
         return value.tolist()
     if isinstance(value, tuple):
         return list(value)
-    raise TypeError(f"cannot store {type(value).__name__} in a structure header")
+    raise TypeError(f"cannot store {type(value).__name__} in an accel header")
 
 
 def _align(n: int) -> int:
     return (n + 7) // 8 * 8
 
 
-def structure_to_bytes(structure: Structure) -> bytes:
-    """The bytes of ``structure`` (format in the module doc)."""
+def accel_to_bytes(accel: Accel) -> bytes:
+    """The bytes of ``accel`` (format in the module doc)."""
     fields = []
     blobs = []
     offset = 0
-    for name, a in zip(Accel._fields, structure.accel):
+    for name, a in zip(AccelArrays._fields, accel.arrays):
         a = np.ascontiguousarray(a)
         a = a.astype(a.dtype.newbyteorder("<"), copy=False)
         fields.append({"name": name, "dtype": a.dtype.str, "shape": list(a.shape), "offset": offset, "nbytes": a.nbytes})
@@ -73,11 +73,11 @@ def structure_to_bytes(structure: Structure) -> bytes:
         offset = _align(offset + a.nbytes)
     header = json.dumps(
         {
-            "kind": structure.kind,
-            "params": structure.params,
-            "scene_hash": structure.scene_hash,
-            "n_prims": int(structure.n_prims),
-            "stats": structure.stats,
+            "kind": accel.kind,
+            "params": accel.params,
+            "scene_hash": accel.scene_hash,
+            "n_prims": int(accel.n_prims),
+            "stats": accel.stats,
             "fields": fields,
         },
         default=_json_default,
@@ -92,65 +92,65 @@ def structure_to_bytes(structure: Structure) -> bytes:
     return body + hashlib.sha256(body).digest()
 
 
-def structure_from_bytes(data: bytes) -> Structure:
-    """The Structure stored in ``data``; CorruptStructure saying what is wrong otherwise."""
+def accel_from_bytes(data: bytes) -> Accel:
+    """The Accel stored in ``data``; CorruptAccel saying what is wrong otherwise."""
     data = bytes(data)
     if len(data) < _PREFIX.size + _DIGEST:
-        raise CorruptStructure(f"structure data is truncated: {len(data)} bytes is shorter than any header")
+        raise CorruptAccel(f"accel data is truncated: {len(data)} bytes is shorter than any header")
     magic, version, hlen = _PREFIX.unpack_from(data)
     if magic != MAGIC:
-        raise CorruptStructure(f"not an adagrid structure: magic {magic!r}, expected {MAGIC!r}")
+        raise CorruptAccel(f"not an adagrid accel: magic {magic!r}, expected {MAGIC!r}")
     if version != FORMAT_VERSION:
-        raise CorruptStructure(
-            f"structure format version {version}, this adagrid reads version {FORMAT_VERSION}: rebuild the structure"
+        raise CorruptAccel(
+            f"accel format version {version}, this adagrid reads version {FORMAT_VERSION}: rebuild the accel"
         )
     body, digest = data[:-_DIGEST], data[-_DIGEST:]
     if hashlib.sha256(body).digest() != digest:
-        raise CorruptStructure("structure checksum mismatch: the data is truncated or corrupt")
+        raise CorruptAccel("accel checksum mismatch: the data is truncated or corrupt")
     data_start = _align(_PREFIX.size + hlen)
     if data_start > len(body):
-        raise CorruptStructure(f"structure header length {hlen} runs past the data")
+        raise CorruptAccel(f"accel header length {hlen} runs past the data")
     try:
         header = json.loads(body[_PREFIX.size:_PREFIX.size + hlen].decode())
         fields = {f["name"]: f for f in header["fields"]}
         kind, params, scene_hash = str(header["kind"]), dict(header["params"]), str(header["scene_hash"])
         n_prims, stats = int(header["n_prims"]), dict(header["stats"])
     except (ValueError, KeyError, TypeError) as err:
-        raise CorruptStructure(f"structure header is not valid: {err}") from None
-    if sorted(fields) != sorted(Accel._fields):
-        raise CorruptStructure(f"structure fields {sorted(fields)} are not this version's {sorted(Accel._fields)}")
+        raise CorruptAccel(f"accel header is not valid: {err}") from None
+    if sorted(fields) != sorted(AccelArrays._fields):
+        raise CorruptAccel(f"accel fields {sorted(fields)} are not this version's {sorted(AccelArrays._fields)}")
     payload = memoryview(body)[data_start:]
     arrays = {}
-    for name in Accel._fields:
+    for name in AccelArrays._fields:
         f = fields[name]
         try:
             dtype = _DTYPES[f["dtype"]]
             shape = tuple(int(s) for s in f["shape"])
             offset, nbytes = int(f["offset"]), int(f["nbytes"])
         except (KeyError, TypeError, ValueError):
-            raise CorruptStructure(f"structure field {name!r} has a bad entry {f!r}") from None
+            raise CorruptAccel(f"accel field {name!r} has a bad entry {f!r}") from None
         if min(shape, default=0) < 0 or nbytes != int(np.prod(shape)) * 8 or offset < 0 or offset + nbytes > len(payload):
-            raise CorruptStructure(f"structure field {name!r} ({shape}, {nbytes} bytes at {offset}) does not fit the data")
+            raise CorruptAccel(f"accel field {name!r} ({shape}, {nbytes} bytes at {offset}) does not fit the data")
         arrays[name] = np.frombuffer(payload[offset:offset + nbytes], dtype=dtype).reshape(shape).copy()
-    accel = Accel(**arrays)
+    accel = AccelArrays(**arrays)
     _check(accel, n_prims)
-    return Structure(kind, params, accel, scene_hash, n_prims, stats)
+    return Accel(kind, params, accel, scene_hash, n_prims, stats)
 
 
-def _check(accel: Accel, n_prims: int) -> None:
-    """The structure's invariants, so that no kernel indexes out of bounds."""
+def _check(accel: AccelArrays, n_prims: int) -> None:
+    """The accel's invariants, so that no kernel indexes out of bounds."""
     if accel.kind.shape != (1,) or int(accel.kind[0]) not in (KIND_BRUTE, KIND_GRID, KIND_BVH):
-        raise CorruptStructure(f"structure kind code {accel.kind.tolist()} is unknown")
+        raise CorruptAccel(f"accel kind code {accel.kind.tolist()} is unknown")
     shapes = {
         "grid_box": 6, "grid_res": 3, "grid_cell": 6, "node_box": 6, "node_info": 3,
     }
     for name, width in shapes.items():
         a = getattr(accel, name)
         if a.ndim != 2 or a.shape[1] != width:
-            raise CorruptStructure(f"structure field {name!r} has shape {a.shape}, expected (k, {width})")
+            raise CorruptAccel(f"accel field {name!r} has shape {a.shape}, expected (k, {width})")
     for name in ("grid_cell0", "grid_level", "cell_start", "items", "node_prims"):
         if getattr(accel, name).ndim != 1:
-            raise CorruptStructure(f"structure field {name!r} must be one-dimensional")
+            raise CorruptAccel(f"accel field {name!r} must be one-dimensional")
     kind = int(accel.kind[0])
     try:
         if kind == KIND_GRID:
@@ -158,10 +158,10 @@ def _check(accel: Accel, n_prims: int) -> None:
         elif kind == KIND_BVH:
             _check_bvh(accel, n_prims)
     except ValueError as err:
-        raise CorruptStructure(f"structure arrays are inconsistent: {err}") from None
+        raise CorruptAccel(f"accel arrays are inconsistent: {err}") from None
 
 
-def _check_bvh(accel: Accel, n_prims: int) -> None:
+def _check_bvh(accel: AccelArrays, n_prims: int) -> None:
     info, prims = accel.node_info, accel.node_prims
     N = len(info)
     if len(accel.node_box) != N or N == 0 and n_prims > 0:

@@ -1,7 +1,7 @@
 """The bench's error-against-run-time section, from core.bench.error: per
 scene the error curves of the approximate renders (samples per pixel,
 adaptive area sampling), the adaptive-sampling target, and the image-level
-exactness of the exact structures against brute force.
+exactness of the exact accels against brute force.
 
 ``QUICK`` and ``FULL`` are the sweeps of ``adagrid bench --quick`` and of
 the full run; ``curves_for_plot`` turns a curve into the lines of
@@ -33,15 +33,15 @@ def error_section(loaded: dict, settings: dict, *, kind: str = "adaptive", param
         from core.bench import error as err
     except ImportError as e:
         return {"skipped": f"core.bench.error is not available ({e})"}
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.render.tiles import scene_camera
 
     s = dict(settings)
     out = {"settings": s, "kind": kind, "params": dict(params or {}), "scenes": {}, "curves": {}}
     for name, (scene, _) in loaded.items():
-        structure = build_accel(scene, kind, **(params or {}))
+        accel = build_accel(scene, kind, **(params or {}))
         camera = scene_camera(scene).with_size(s["size"], s["size"])
-        curve = err.error_curve(scene, structure, camera, err.METHODS, samples=s["samples"],
+        curve = err.error_curve(scene, accel, camera, err.METHODS, samples=s["samples"],
                                 thresholds=s["thresholds"], spacings=s["spacings"],
                                 reference_samples=s["reference_samples"], repeats=s["repeats"])
         exact = err.exactness(scene, size=s["exact_size"])
@@ -71,7 +71,7 @@ def _db(x: float) -> str:
 
 def markdown(section: dict) -> str:
     s = section["settings"]
-    out = [f"Structure: {section['kind']} {section['params'] or ''}; {s['size']}x{s['size']} images, "
+    out = [f"Accel: {section['kind']} {section['params'] or ''}; {s['size']}x{s['size']} images, "
            f"`spp` reference {s['reference_samples']} samples per pixel, `corners` reference one ray per pixel corner; "
            f"seconds are medians of {s['repeats']} renders.\n"]
     for name, r in section["scenes"].items():
@@ -102,5 +102,5 @@ def markdown(section: dict) -> str:
                 cells.append(f"{row['kind']} max |diff| {row['max_abs_vs_brute']:g}, "
                              f"{'identical' if row['identical'] else 'DIFFERENT'}, "
                              f"ray counts {'equal' if row['same_rays'] else 'DIFFER'}")
-        out.append(f"\nExact structures against brute force ({ex['width']}x{ex['height']} render): " + "; ".join(cells) + ".\n")
+        out.append(f"\nExact accels against brute force ({ex['width']}x{ex['height']} render): " + "; ".join(cells) + ".\n")
     return "\n".join(out)

@@ -17,8 +17,8 @@ def register(subparsers) -> None:
     from core.bench.primary import SPD_SCENES
 
     p = subparsers.add_parser(
-        "bench", help="benchmark the structures (and Embree) on the SPD scenes; tables, scaling, plots",
-        description="Every structure (regular n^(1/3) and per-axis at density 1 and 8, adaptive grids with the "
+        "bench", help="benchmark the accels (and Embree) on the SPD scenes; tables, scaling, plots",
+        description="Every accel (regular n^(1/3) and per-axis at density 1 and 8, adaptive grids with the "
                     "paper's and tuned settings, BVH) and Embree (triangle scenes, when embreex is installed) "
                     "on the same rays of each scene: build s, memory, primary and shadow Mrays/s per thread, "
                     "render s, tests and steps per ray, ratios; a scaling study with fitted exponents; PNG plots. "
@@ -70,10 +70,10 @@ def run(args) -> int:
 def run_stress_rows(rays: int) -> int:
     from core.bench.stress import run_stress
 
-    print(f"{'case':20s} {'structure':14s} {'rays':>7s} {'mismatch':>8s} {'ms':>9s}", flush=True)
+    print(f"{'case':20s} {'accel':14s} {'rays':>7s} {'mismatch':>8s} {'ms':>9s}", flush=True)
     rows = run_stress(rays=rays, repeat=1)
     for r in rows:
-        print(f"{r.case:20s} {r.structure:14s} {r.rays:7d} {r.mismatches:8d} {1e3 * r.seconds:9.3f}")
+        print(f"{r.case:20s} {r.accel:14s} {r.rays:7d} {r.mismatches:8d} {1e3 * r.seconds:9.3f}")
     bad = sum(r.mismatches for r in rows)
     print(f"{len(rows)} rows, {bad} mismatches")
     return 1 if bad else 0
@@ -96,7 +96,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     sizes = {} if args.no_scaling else (scaling_sizes or sc.scaling_sizes(args.quick, args.huge))
     n_steps = (0 if args.no_sweep else len(compare.SWEEP)) + len(args.scenes) * (len(compare.comparators()) + 1) \
-        + sum(len(v) for v in sizes.values()) * len(sc.STRUCTURES) + (0 if args.no_errors else len(args.scenes))
+        + sum(len(v) for v in sizes.values()) * len(sc.ACCELS) + (0 if args.no_errors else len(args.scenes))
     progress = Progress(n_steps, "bench", quiet=quiet)
     with num_threads(args.threads):
         m = machine()
@@ -143,7 +143,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
             if "skipped" in errors:
                 progress.note(f"error curves: skipped: {errors['skipped']}")
 
-        from core.accel.structure import build_accel
+        from core.accel.factory import build_accel
         from core.bench import parallel
 
         parallel_rows = {"skipped": "--render-size 0"} if not cfg["render_size"] else parallel.bench_section(
@@ -179,7 +179,7 @@ def run_bench_all(args, *, tracer_factory=None, quiet: bool = False, scaling_siz
             print(report.scene_markdown(t, args.threads))
         print(report.targets_markdown(result["targets"]))
         if "rows" in parallel_rows:
-            print(parallel.markdown(parallel_rows["rows"]))
+            print(parallel.speedup_table(parallel_rows["rows"]))
         if scaling:
             print(report.scaling_markdown(scaling))
         print(f"wrote {paths['markdown']}, {paths['json']}" +

@@ -1,4 +1,4 @@
-"""The comparators table (issue 6): every structure, and Embree where it
+"""The comparators table (issue 6): every accel, and Embree where it
 applies, measured in one run on the same rays of each scene.
 
 Per scene the rays are fixed once:
@@ -6,18 +6,18 @@ Per scene the rays are fixed once:
 - primary: the camera's eye rays through the pixel centres of a ``size`` x
   ``size`` image, each origin moved to its ray's tmin (the hither plane) so
   that every tracer, Embree included, traces from tnear 0;
-- shadow: from each primary hit point (found by an exact structure) towards
+- shadow: from each primary hit point (found by an exact accel) towards
   each light, origin pushed ``SHADOW_EPS`` of the way along (no self hits),
   tmax the rest of the way to the light.
 
-Every structure (``COMPARATORS``; the tuned adaptive settings from a small
+Every accel (``COMPARATORS``; the tuned adaptive settings from a small
 sweep, ``sweep_tuned``) is built ``repeats`` times and traces the primary
-and shadow rays ``repeats`` times, in rounds that trace every structure once
-(``measure_structures``); each figure is the median with min and max.  The whole Whitted render (SPD shading, depth 5) of a ``render_size``
+and shadow rays ``repeats`` times, in rounds that trace every accel once
+(``measure_accels``); each figure is the median with min and max.  The whole Whitted render (SPD shading, depth 5) of a ``render_size``
 image is timed the same way (core.bench.timing).  Kernel compile time is
 measured apart, first (``core.bench.timing.compile_seconds``), and never
 enters a figure.  Exactness: a sample of the primary and shadow rays is
-traced by brute force and every structure must give the same (t,
+traced by brute force and every accel must give the same (t,
 primitive) and the same occlusion, bit for bit; the count of rays that
 differ is in the table (it must be 0).
 """
@@ -30,14 +30,14 @@ import numpy as np
 
 from core.accel.layout import NSTATS, STAT_STEPS, STAT_TESTS_CONE, STAT_TESTS_SPHERE, STAT_TESTS_TRI
 from core.accel.query import intersect_prims, occluded
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.bench.embree import embree_row, embree_status, is_triangle_scene, rate
 from core.bench.timing import seconds, summary, timed
 from core.render.camera import eye_rays
 from core.render.options import RenderOptions
 from core.render.tiles import render_image, scene_camera
 
-#: Structure label of the baseline of the ``vs_regular`` ratio.
+#: Accel label of the baseline of the ``vs_regular`` ratio.
 BASELINE = "regular_cubic"
 #: The paper's adaptive-grid settings (Klimaszewski & Sederberg 1997).
 PAPER = {"f": 2.0, "m": 0.1, "max_objects": 12, "max_levels": 1}
@@ -54,7 +54,7 @@ EXACT_SAMPLE = 1024  #: primary and shadow rays each that brute force checks per
 
 
 def comparators(tuned: dict | None = None) -> tuple:
-    """(label, kind, params) of every structure in the table."""
+    """(label, kind, params) of every accel in the table."""
     return (
         ("regular_cubic", "regular", {"resolution": "cubic"}),
         ("regular_axis_1", "regular", {"resolution": "axis", "density": 1.0}),
@@ -99,22 +99,22 @@ def _sample(n: int, k: int) -> np.ndarray:
     return np.sort(np.random.default_rng(0).choice(n, k, replace=False))
 
 
-# -- one structure ---------------------------------------------------------------------
+# -- one accel ---------------------------------------------------------------------
 
 
 def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference):
-    """One structure's row without its trace timings, and the calls to time."""
-    build_t, structure = timed(lambda: build_accel(scene, kind, **params), repeats)
+    """One accel's row without its trace timings, and the calls to time."""
+    build_t, accel = timed(lambda: build_accel(scene, kind, **params), repeats)
     po, pd = rays["primary"]
     so, sd, stmax = rays["shadow"]
     counters = np.zeros(NSTATS, np.int64)
-    t, p = intersect_prims(scene, structure, po, pd, 0.0, np.inf, counters=counters)
-    occ = occluded(scene, structure, so, sd, 0.0, stmax)
+    t, p = intersect_prims(scene, accel, po, pd, 0.0, np.inf, counters=counters)
+    occ = occluded(scene, accel, so, sd, 0.0, stmax)
     n = max(len(po), 1)
     row = {
         "label": label, "kind": kind, "params": dict(params),
         "build_s": build_t,
-        "memory_bytes": int(structure.nbytes),
+        "memory_bytes": int(accel.nbytes),
         "primary_rays": int(len(po)),
         "shadow_rays": int(len(so)),
         "tests_per_ray": float(counters[[STAT_TESTS_TRI, STAT_TESTS_SPHERE, STAT_TESTS_CONE]].sum() / n),
@@ -122,14 +122,14 @@ def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference
         "hits": int((p >= 0).sum()),
     }
     calls = {
-        "primary": lambda: intersect_prims(scene, structure, po, pd),
-        "shadow": lambda: occluded(scene, structure, so, sd, 0.0, stmax),
+        "primary": lambda: intersect_prims(scene, accel, po, pd),
+        "shadow": lambda: occluded(scene, accel, so, sd, 0.0, stmax),
     }
     if render_camera is not None:
-        _, stats = render_image(scene, structure, render_camera, RenderOptions())
+        _, stats = render_image(scene, accel, render_camera, RenderOptions())
         row.update(render_rays=int(stats["rays"]["total"]),
                    render_N_IT=float(stats["per_ray"]["N_IT"]), render_N_TS=float(stats["per_ray"]["N_TS"]))
-        calls["render"] = lambda: render_image(scene, structure, render_camera, RenderOptions())
+        calls["render"] = lambda: render_image(scene, accel, render_camera, RenderOptions())
     if reference is not None:
         ip, ish = reference["primary_index"], reference["shadow_index"]
         bad = int(np.sum((t[ip] != reference["t"]) | (p[ip] != reference["p"])))
@@ -140,17 +140,17 @@ def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference
     return row, calls
 
 
-def measure_structures(scene, comps, rays: dict, *, repeats: int, render_camera=None, reference=None) -> list:
-    """Figures of each structure of ``comps`` ((label, kind, params), ...) on
+def measure_accels(scene, comps, rays: dict, *, repeats: int, render_camera=None, reference=None) -> list:
+    """Figures of each accel of ``comps`` ((label, kind, params), ...) on
     one scene's ``rays`` (``scene_rays``), a row each: build_s (timing),
     memory_bytes, primary_mrays_s / shadow_mrays_s (rate dicts), tests and
     steps per primary ray, render_s (timing) with the render's N_IT / N_TS
     per ray when ``render_camera`` is given, and ``exact`` (rays checked
     against ``reference``, the brute-force results, and how many differ).
 
-    The trace timings are interleaved: round r traces every structure once,
+    The trace timings are interleaved: round r traces every accel once,
     so a slow spell of a shared machine falls on every row alike, not on the
-    structure it happened to meet (seen here: the same BVH at 2.8 and 4.8
+    accel it happened to meet (seen here: the same BVH at 2.8 and 4.8
     Mrays/s in two runs minutes apart, each run's spread within 2 %)."""
     prepared = [_prepare(scene, label, kind, params, rays, repeats, render_camera, reference)
                 for label, kind, params in comps]
@@ -169,17 +169,17 @@ def measure_structures(scene, comps, rays: dict, *, repeats: int, render_camera=
     return rows
 
 
-def measure_structure(scene, label: str, kind: str, params: dict, rays: dict, *, repeats: int,
+def measure_accel(scene, label: str, kind: str, params: dict, rays: dict, *, repeats: int,
                       render_camera=None, reference=None) -> dict:
-    """``measure_structures`` for one structure."""
-    return measure_structures(scene, [(label, kind, params)], rays, repeats=repeats,
+    """``measure_accels`` for one accel."""
+    return measure_accels(scene, [(label, kind, params)], rays, repeats=repeats,
                               render_camera=render_camera, reference=reference)[0]
 
 
 def scene_rays(scene, camera) -> dict:
     """The rays every tracer of the scene traces: {"primary": (o, d),
     "shadow": (o, d, tmax)}.  Shadow rays start at the hits found by an
-    adaptive grid (every exact structure finds the same ones)."""
+    adaptive grid (every exact accel finds the same ones)."""
     po, pd = primary_rays(camera)
     t, _ = intersect_prims(scene, build_accel(scene, "adaptive"), po, pd)
     return {"primary": (po, pd), "shadow": shadow_rays(scene, po, pd, t)}
@@ -239,7 +239,7 @@ def compare_scene(name: str, scene, source: str, *, size: int, render_size: int,
     rays = scene_rays(scene, camera.with_size(size, size))
     reference = brute_reference(scene, rays)
     render_camera = camera.with_size(render_size, render_size) if render_size else None
-    rows = measure_structures(scene, comparators(tuned), rays, repeats=repeats,
+    rows = measure_accels(scene, comparators(tuned), rays, repeats=repeats,
                               render_camera=render_camera, reference=reference)
     if progress is not None:
         for row in rows:

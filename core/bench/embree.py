@@ -154,7 +154,7 @@ def embree_row(scene, primary, shadow, ours: dict, timed, repeats: int, tracer_f
     ``primary``: (origins, directions) float64 (n, 3), tnear 0 (the bench
     moves each origin to its ray's tmin); ``shadow``: (origins, directions,
     tmax) with tmax float64 (m,).  ``ours``: ``{"primary_t": float64 (n,),
-    "shadow": bool (m,)}`` from one of our exact structures.  ``timed(fn,
+    "shadow": bool (m,)}`` from one of our exact accels.  ``timed(fn,
     repeats)`` -> (timing dict, result), the bench's timer.  ``tracer_factory
     (scene)`` builds the tracer (tests pass a fake one).
 

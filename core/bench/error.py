@@ -1,9 +1,9 @@
 """Error against run time: image metrics, error-vs-time sweeps of the
-approximate renders, and the check that the exact structures are exact.
+approximate renders, and the check that the exact accels are exact.
 
 - ``image_error`` (core.render.error): RMSE, max abs error, PSNR and the
   fraction of pixels off by more than 1/255, the measure of every point.
-- ``error_curve(scene, structure, camera, methods)``: one point per setting
+- ``error_curve(scene, accel, camera, methods)``: one point per setting
   of each approximation (samples per pixel, adaptive area sampling over
   thresholds and lattice spacings), each with its run time (median of
   ``repeats`` renders after a warm-up), rays traced and error against the
@@ -11,7 +11,7 @@ approximate renders, and the check that the exact structures are exact.
   so every image registers with every reference; the ``center`` lattice is
   one step narrower (0.2 % at 512 pixels), half a pixel off at the border.
 - ``exactness(scene, kinds, camera)``: the same render with each exact
-  structure, compared with brute force (max abs difference, expect 0).
+  accel, compared with brute force (max abs difference, expect 0).
 
 References (``REFERENCES``):
 
@@ -45,7 +45,7 @@ REFERENCE_SAMPLES = 64  #: samples per pixel of the ``spp`` reference
 METHODS = ("samples", "adaptive")
 REFERENCES = ("spp", "corners")
 TARGET_PSNR_DB = 40.0  #: issue 6: adaptive sampling's quality bar against ``corners``
-EXACT_KINDS = ("regular", "adaptive", "bvh")  #: structures that must equal brute force
+EXACT_KINDS = ("regular", "adaptive", "bvh")  #: accels that must equal brute force
 
 
 # --- timed renders --------------------------------------------------------------
@@ -54,7 +54,7 @@ EXACT_KINDS = ("regular", "adaptive", "bvh")  #: structures that must equal brut
 def warm_sampling(kind: str = "brute") -> float:
     """Compile (or load) the render, sampling and ``kind`` kernels on a tiny
     scene; returns the seconds it took."""
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.render.options import RenderOptions
     from core.render.tiles import render_tile, warm_up
     from core.scene.model import Camera, Scene
@@ -63,14 +63,14 @@ def warm_sampling(kind: str = "brute") -> float:
         warm_up(kind)
         scene = Scene.from_arrays(spheres=[[0, 0, 0, 0.5], [0.6, 0, 0, 0.3]], lights=[[3, 3, 3, 1, 1, 1]])
         cam = Camera(eye=(0, -4, 0), at=(0, 0, 0), up=(0, 0, 1), angle=30, hither=0.01, width=8, height=8)
-        structure = build_accel(scene, kind)
-        render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="adaptive", threshold=0.5, spacing=4))
-        render_tile(scene, structure, cam, 0, 0, 8, 8, RenderOptions(sampling="corners", samples=2))
+        accel = build_accel(scene, kind)
+        render_tile(scene, accel, cam, 0, 0, 8, 8, RenderOptions(sampling="adaptive", threshold=0.5, spacing=4))
+        render_tile(scene, accel, cam, 0, 0, 8, 8, RenderOptions(sampling="corners", samples=2))
 
     return seconds(warm)[0]
 
 
-def timed_render(scene, structure, camera, options, *, repeats: int = 3, tile: int = 64, threads=None):
+def timed_render(scene, accel, camera, options, *, repeats: int = 3, tile: int = 64, threads=None):
     """Render ``repeats`` times after one untimed run.  Returns ``(rgb, stats,
     {"seconds": median, "seconds_min", "seconds_max"})``."""
     from core.render.tiles import render_image
@@ -79,7 +79,7 @@ def timed_render(scene, structure, camera, options, *, repeats: int = 3, tile: i
         raise AdagridError(f"repeats={repeats}: give at least 1 timed run")
 
     def render():
-        return render_image(scene, structure, camera, options, tile=tile, threads=threads)
+        return render_image(scene, accel, camera, options, tile=tile, threads=threads)
 
     render()
     took, (rgb, stats) = timed(render, repeats)
@@ -98,7 +98,7 @@ def _point(method, label, options, rgb, stats, timing, refs, pixels):
     }
 
 
-def error_curve(scene, structure, camera=None, methods=METHODS, *, samples=SAMPLES, thresholds=THRESHOLDS,
+def error_curve(scene, accel, camera=None, methods=METHODS, *, samples=SAMPLES, thresholds=THRESHOLDS,
                 spacings=SPACINGS, reference_samples: int = REFERENCE_SAMPLES, max_depth: int = 5,
                 repeats: int = 3, tile: int = 128, threads=None, report=None) -> dict:
     """Error against run time of the approximate renders of ``camera``'s view
@@ -123,10 +123,10 @@ def error_curve(scene, structure, camera=None, methods=METHODS, *, samples=SAMPL
         raise AdagridError(f"error_curve: unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     camera = scene_camera(scene, camera)
     pixels = camera.width * camera.height
-    compile_s = warm_sampling(structure.kind)
+    compile_s = warm_sampling(accel.kind)
 
     def render(options, reps):
-        return timed_render(scene, structure, camera, options, repeats=reps, tile=tile, threads=threads)
+        return timed_render(scene, accel, camera, options, repeats=reps, tile=tile, threads=threads)
 
     # -- references (timed once: they are not points of the curve) ---------------
     refs, ref_info, points = {}, {}, []
@@ -151,7 +151,7 @@ def error_curve(scene, structure, camera=None, methods=METHODS, *, samples=SAMPL
             for t in thresholds:
                 add("adaptive", f"S={s} t={t:g}",
                     RenderOptions(sampling="adaptive", spacing=int(s), threshold=float(t), max_depth=max_depth))
-    return {"width": camera.width, "height": camera.height, "kind": structure.kind, "compile_s": compile_s,
+    return {"width": camera.width, "height": camera.height, "kind": accel.kind, "compile_s": compile_s,
             "references": ref_info, "points": points}
 
 
@@ -174,20 +174,20 @@ def adaptive_target(curve: dict, psnr_db: float = TARGET_PSNR_DB, reference: str
     return out
 
 
-# --- exact structures -------------------------------------------------------------
+# --- exact accels -------------------------------------------------------------
 
 
 def exactness(scene, kinds=EXACT_KINDS, camera=None, *, size: int = 64, options=None, full_size: bool = False) -> dict:
     """Render the same view with brute force and with each of ``kinds`` at
     ``size`` x ``size`` pixels (``options`` default: ``corners`` sampling) and
-    compare: the exact structures must give the same image and ray counts.
+    compare: the exact accels must give the same image and ray counts.
 
     Returns ``{"width", "height", "options", "rows": [{"kind", "max_abs_vs_brute",
     "identical", "same_rays"}]}``; a kind that does not build has
-    ``"skipped"`` instead.  ``full_size``: also compare the structures with
+    ``"skipped"`` instead.  ``full_size``: also compare the accels with
     each other at the camera's own size (brute force being too slow there),
     as ``max_abs_vs_<first kind>`` at that size."""
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.render.options import RenderOptions
     from core.render.tiles import render_image, scene_camera
 
@@ -198,15 +198,15 @@ def exactness(scene, kinds=EXACT_KINDS, camera=None, *, size: int = 64, options=
     rows, full = [], {}
     for kind in kinds:
         try:
-            structure = build_accel(scene, kind)
+            accel = build_accel(scene, kind)
         except (ImportError, ValueError) as err:
             rows.append({"kind": kind, "skipped": f"{type(err).__name__}: {err}"})
             continue
-        rgb, stats = render_image(scene, structure, small, options)
+        rgb, stats = render_image(scene, accel, small, options)
         row = {"kind": kind, "max_abs_vs_brute": float(np.max(np.abs(rgb.astype(np.float64) - brute_rgb))),
                "identical": bool(np.array_equal(rgb, brute_rgb)), "same_rays": stats["rays"] == brute_stats["rays"]}
         if full_size:
-            full[kind] = render_image(scene, structure, camera, options)[0]
+            full[kind] = render_image(scene, accel, camera, options)[0]
             first = next(iter(full))
             row[f"max_abs_vs_{first}_full"] = float(np.max(np.abs(full[kind].astype(np.float64) - full[first])))
         rows.append(row)
@@ -219,7 +219,7 @@ def exactness(scene, kinds=EXACT_KINDS, camera=None, *, size: int = 64, options=
 def main(argv=None) -> int:
     import argparse
 
-    from core.accel.structure import DEFAULT_KIND, build_accel
+    from core.accel.factory import DEFAULT_KIND, build_accel
     from core.bench.primary import spd_dir
     from core.render.tiles import scene_camera
     from core.scene.io import load_scene
@@ -237,7 +237,7 @@ def main(argv=None) -> int:
     out = {}
     for path in paths:
         scene = load_scene(path)
-        structure = build_accel(scene, args.accel)
+        accel = build_accel(scene, args.accel)
         camera = scene_camera(scene).with_size(args.size, args.size)
 
         def show(p):
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
                   f"spp {c['psnr_db']:6.2f} dB  >1/255 {e['frac_over_1_255']:.4f}", flush=True)
 
         print(f"{path}: {args.size}x{args.size}, {args.accel}")
-        curve = error_curve(scene, structure, camera, args.methods, repeats=args.repeats,
+        curve = error_curve(scene, accel, camera, args.methods, repeats=args.repeats,
                             reference_samples=args.reference_samples, report=show)
         target = adaptive_target(curve)
         for name, r in curve["references"].items():

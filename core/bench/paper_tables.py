@@ -12,7 +12,7 @@
   merging, every primitive of a crowded voxel into its subvoxel grid), so the
   effect of core.accel.adaptive's two documented deviations is measured in
   the same run.  "eye gain" times the nearest hits of the eye rays alone
-  (``eye_trace``: the structure's part of ray tracing, without shading).
+  (``eye_trace``: the accel's part of ray tracing, without shading).
 - Table 1: heterogeneous (Eq. 5, per-axis voxel counts) against homogeneous
   (n^(1/3) on every axis) grids, and adaptive grids, on the flat patch
   (parallel to the image plane) and the teapot.
@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from core.accel.accel_stats import structure_stats
-from core.accel.structure import build_accel
+from core.accel.accel_stats import accel_stats
+from core.accel.factory import build_accel
 from core.bench.timing import median_time
 from core.render.options import RenderOptions
 from core.render.tiles import render_image, scene_camera, warm_up
@@ -67,11 +67,11 @@ def load(spd: str | None, gen: str, size):
     return generate(gen, size)
 
 
-def trace(scene, structure, size: int, repeats: int):
+def trace(scene, accel, size: int, repeats: int):
     camera = scene_camera(scene).with_size(size, size)
     opts = RenderOptions()
-    render_image(scene, structure, camera.with_size(8, 8), opts)  # warm: this structure's first use
-    return median_time(lambda: render_image(scene, structure, camera, opts)[1], repeats)
+    render_image(scene, accel, camera.with_size(8, 8), opts)  # warm: this accel's first use
+    return median_time(lambda: render_image(scene, accel, camera, opts)[1], repeats)
 
 
 #: Adaptive-grid parameters of the paper's rules alone: no density form of
@@ -79,16 +79,16 @@ def trace(scene, structure, size: int, repeats: int):
 PAPER_RULES = {"merge_by_density": False, "big_item": 0.0}
 
 
-def eye_trace(scene, structure, size: int, repeats: int) -> float:
+def eye_trace(scene, accel, size: int, repeats: int) -> float:
     """Median seconds of the nearest hits of the view's eye rays alone
-    (``intersect_prims``: no shading, no secondary rays), so the structure's
+    (``intersect_prims``: no shading, no secondary rays), so the accel's
     share of the ray-tracing time is seen apart from the renderer's."""
     from core.accel.query import intersect_prims
     from core.render.camera import eye_rays
 
     o, d, tmin = eye_rays(scene_camera(scene).with_size(size, size))
-    intersect_prims(scene, structure, o[:64], d[:64], tmin[:64])  # warm
-    return median_time(lambda: intersect_prims(scene, structure, o, d, tmin), repeats)[0]
+    intersect_prims(scene, accel, o[:64], d[:64], tmin[:64])  # warm
+    return median_time(lambda: intersect_prims(scene, accel, o, d, tmin), repeats)[0]
 
 
 def row(scene, kind: str, params: dict, size: int, repeats: int) -> dict:
@@ -96,7 +96,7 @@ def row(scene, kind: str, params: dict, size: int, repeats: int) -> dict:
     pre, s = median_time(lambda: build_accel(scene, kind, **params), repeats)
     rt, rstats = trace(scene, s, size, repeats)
     eye = eye_trace(scene, s, size, repeats)
-    st = structure_stats(s.accel, scene.n_prims)
+    st = accel_stats(s.arrays, scene.n_prims)
     per = rstats.get("per_ray", {})
     return {
         "kind": kind, "params": params, "prims": scene.n_prims, "pre_s": pre, "rt_s": rt, "eye_s": eye,

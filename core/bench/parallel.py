@@ -12,7 +12,7 @@ run: a virtual machine's slow spells (one vCPU lost for a moment, which halves
 a 2-thread run or doubles a 1-thread one) then spoil a pair only if they last
 through all of its runs.  The speedup of a pair is t(1) / t(N); the table
 gives the median over pairs, with efficiency = speedup / N, and every pair.  ``intersect`` and ``occluded`` are timed the same
-way on ``--rays`` eye rays of the teapot's view.  Structure builds are
+way on ``--rays`` eye rays of the teapot's view.  Accel builds are
 outside every timing.
 """
 
@@ -47,7 +47,7 @@ def paired_speedups(run, threads: int, repeats: int) -> list[tuple[float, float]
     return [(took[1], took[threads]) for took in rounds]
 
 
-def _row(what: str, pairs: list[tuple[float, float]], threads: int) -> dict:
+def speedup_row(what: str, pairs: list[tuple[float, float]], threads: int) -> dict:
     """A table row from (t(1), t(N)) pairs: the median speedup, and "best",
     the fastest 1-thread run over the fastest N-thread run of all pairs (what
     the machine can do when nothing takes a core away)."""
@@ -58,7 +58,7 @@ def _row(what: str, pairs: list[tuple[float, float]], threads: int) -> dict:
             "best": best, "pairs": [round(r, 3) for r in ratios]}
 
 
-def render_rows(name: str, scene, structure, threads: int, repeats: int) -> list[dict]:
+def render_rows(name: str, scene, accel, threads: int, repeats: int) -> list[dict]:
     """One row per sampling: the whole render of the scene's own view."""
     from core.render.options import RenderOptions
     from core.render.tiles import render_image, scene_camera
@@ -67,13 +67,13 @@ def render_rows(name: str, scene, structure, threads: int, repeats: int) -> list
     camera = scene_camera(scene)
     for sampling in SAMPLINGS:
         opts = RenderOptions(sampling=sampling)
-        render_image(scene, structure, camera.with_size(16, 16), opts)  # compile / load the kernels
-        ratios = paired_speedups(lambda: render_image(scene, structure, camera, opts), threads, repeats)
-        rows.append(_row(f"render {name} {camera.width}x{camera.height} {sampling}", ratios, threads))
+        render_image(scene, accel, camera.with_size(16, 16), opts)  # compile / load the kernels
+        ratios = paired_speedups(lambda: render_image(scene, accel, camera, opts), threads, repeats)
+        rows.append(speedup_row(f"render {name} {camera.width}x{camera.height} {sampling}", ratios, threads))
     return rows
 
 
-def query_rows(scene, structure, n_rays: int, threads: int, repeats: int) -> list[dict]:
+def query_rows(scene, accel, n_rays: int, threads: int, repeats: int) -> list[dict]:
     """intersect and occluded on n_rays eye rays of the scene's view (a square
     lattice of about n_rays points)."""
     from core.accel.query import intersect, occluded
@@ -82,11 +82,11 @@ def query_rows(scene, structure, n_rays: int, threads: int, repeats: int) -> lis
 
     side = max(2, int(math.isqrt(n_rays)))
     o, d, tmin = eye_rays(scene_camera(scene).with_size(side, side), "center")
-    intersect(scene, structure, o[:64], d[:64], tmin[:64])
-    occluded(scene, structure, o[:64], d[:64], tmin[:64])
+    intersect(scene, accel, o[:64], d[:64], tmin[:64])
+    occluded(scene, accel, o[:64], d[:64], tmin[:64])
     return [
-        _row(f"intersect {len(o):,} rays", paired_speedups(lambda: intersect(scene, structure, o, d, tmin), threads, repeats), threads),
-        _row(f"occluded {len(o):,} rays", paired_speedups(lambda: occluded(scene, structure, o, d, tmin), threads, repeats), threads),
+        speedup_row(f"intersect {len(o):,} rays", paired_speedups(lambda: intersect(scene, accel, o, d, tmin), threads, repeats), threads),
+        speedup_row(f"occluded {len(o):,} rays", paired_speedups(lambda: occluded(scene, accel, o, d, tmin), threads, repeats), threads),
     ]
 
 
@@ -104,15 +104,15 @@ def bench_section(loaded: dict, size: int, repeats: int) -> dict:
         return {"skipped": "numba has one thread on this machine"}
     rows = []
     opts = RenderOptions(sampling="corners")
-    for name, (scene, structure) in loaded.items():
+    for name, (scene, accel) in loaded.items():
         camera = scene_camera(scene).with_size(size, size)
-        render_image(scene, structure, camera.with_size(16, 16), opts)
-        ratios = paired_speedups(lambda: render_image(scene, structure, camera, opts), threads, repeats)
-        rows.append(_row(f"render {name} {size}x{size} corners", ratios, threads))
+        render_image(scene, accel, camera.with_size(16, 16), opts)
+        ratios = paired_speedups(lambda: render_image(scene, accel, camera, opts), threads, repeats)
+        rows.append(speedup_row(f"render {name} {size}x{size} corners", ratios, threads))
     return {"rows": rows}
 
 
-def markdown(rows: list[dict]) -> str:
+def speedup_table(rows: list[dict]) -> str:
     out = ["| work | threads | speedup (median) | efficiency | best | pairs |", "| --- | --- | --- | --- | --- | --- |"]
     out += [f"| {r['what']} | {r['threads']} | {r['speedup']:.2f}x | {r['efficiency']:.2f} | {r['best']:.2f}x | "
             + ", ".join(f"{p:.2f}" for p in r["pairs"]) + " |" for r in rows]
@@ -136,14 +136,14 @@ def main(argv=None) -> int:
         print("parallel: this machine gives numba one thread; nothing to compare", file=sys.stderr)
         return 2
     rows, queried = [], False
-    for name, scene, structure in each_scene(args):
-        rows += render_rows(name, scene, structure, args.threads, args.repeats)
+    for name, scene, accel in each_scene(args):
+        rows += render_rows(name, scene, accel, args.threads, args.repeats)
         if name == "teapot":  # the batch queries on the teapot's view
-            rows += query_rows(scene, structure, args.rays, args.threads, args.repeats)
+            rows += query_rows(scene, accel, args.rays, args.threads, args.repeats)
             queried = True
     if not queried:
         print("parallel: no teapot.nff, so no intersect/occluded rows", file=sys.stderr)
-    print(markdown(rows))
+    print(speedup_table(rows))
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

@@ -1,10 +1,10 @@
 """The bench's PNG plots (matplotlib, the ``adagrid[bench]`` extra, imported
 lazily with the Agg backend so no display is needed):
 
-- ``throughput.png``: primary Mrays/s per thread per structure per scene;
-- ``gains.png``: each structure's speed over the regular n^(1/3) grid;
+- ``throughput.png``: primary Mrays/s per thread per accel per scene;
+- ``gains.png``: each accel's speed over the regular n^(1/3) grid;
 - ``scaling.png``: build seconds and microseconds per ray against primitives,
-  log-log, one line per (family, structure), fitted exponents in the legend;
+  log-log, one line per (family, accel), fitted exponents in the legend;
 - ``error_<scene>.png``: error against run time, one line per method, when
   error curves were measured.
 

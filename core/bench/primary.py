@@ -4,7 +4,7 @@ shares (``load_bench_scene``, ``spd_dir``, ``machine``).  ``adagrid bench``
 itself runs the comparators table of core.bench.compare; ``run_bench`` here
 is the older per-measure runner, kept for scripts and its test.
 
-Two measures, each a function ``measure(scene, structure, camera, repeats)``
+Two measures, each a function ``measure(scene, accel, camera, repeats)``
 returning a dict, registered in ``MEASURES`` so later benchmarks (BVH and
 Embree side by side, adaptive sampling, plots) add rows without touching the
 driver:
@@ -85,16 +85,16 @@ def machine() -> dict:
     }
 
 
-def measure_primary(scene, structure, camera, repeats: int) -> dict:
+def measure_primary(scene, accel, camera, repeats: int) -> dict:
     o, d, tmin = eye_rays(camera, "center")
     note = ""
-    if structure.kind == "brute" and len(o) > BRUTE_PRIMARY_RAYS:
+    if accel.kind == "brute" and len(o) > BRUTE_PRIMARY_RAYS:
         pick = np.random.default_rng(0).choice(len(o), BRUTE_PRIMARY_RAYS, replace=False)
         o, d, tmin = o[pick], d[pick], tmin[pick]
         note = f"{BRUTE_PRIMARY_RAYS} of the eye rays"
 
     def run():
-        return intersect_prims(scene, structure, o, d, tmin)
+        return intersect_prims(scene, accel, o, d, tmin)
 
     run()  # warm
     secs, (_, p) = median_time(run, repeats)
@@ -102,15 +102,15 @@ def measure_primary(scene, structure, camera, repeats: int) -> dict:
             "hit_fraction": float(np.mean(p >= 0)), "note": note}
 
 
-def measure_render(scene, structure, camera, repeats: int) -> dict:
+def measure_render(scene, accel, camera, repeats: int) -> dict:
     note = ""
-    if structure.kind == "brute":
+    if accel.kind == "brute":
         camera = camera.with_size(BRUTE_RENDER_SIZE, BRUTE_RENDER_SIZE)
         note = f"{BRUTE_RENDER_SIZE}x{BRUTE_RENDER_SIZE} pixels"
     options = RenderOptions()
 
     def run():
-        return render_image(scene, structure, camera, options)
+        return render_image(scene, accel, camera, options)
 
     secs, (_, stats) = median_time(run, repeats)
     rays = stats["rays"]["total"]
@@ -127,7 +127,7 @@ def run_bench(scenes=SPD_SCENES, kinds=("brute", "regular"), *, quick: bool = Fa
     each (scene, source, kind, measure, n_prims, width, height, build_s,
     threads, plus the measure's figures), and calls ``report(row)`` as each
     finishes.  ``quick``: 128 x 128 images and one timed run."""
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
 
     if quick:
         repeats = 1
@@ -140,7 +140,7 @@ def run_bench(scenes=SPD_SCENES, kinds=("brute", "regular"), *, quick: bool = Fa
             camera = camera.with_size(128, 128)
         for kind in kinds:
             try:
-                build_s, structure = seconds(lambda: build_accel(scene, kind))
+                build_s, accel = seconds(lambda: build_accel(scene, kind))
             except (ImportError, ValueError) as err:
                 row = {"scene": name, "kind": kind, "skipped": f"{type(err).__name__}: {err}"}
                 rows.append(row)
@@ -150,7 +150,7 @@ def run_bench(scenes=SPD_SCENES, kinds=("brute", "regular"), *, quick: bool = Fa
                 row = {"scene": name, "source": source, "kind": kind, "measure": m,
                        "n_prims": scene.n_prims, "width": camera.width, "height": camera.height,
                        "build_s": build_s, "threads": threads,
-                       **MEASURES[m](scene, structure, camera, repeats)}
+                       **MEASURES[m](scene, accel, camera, repeats)}
                 row["mrays_s_per_thread"] = row["mrays_s"] / threads
                 rows.append(row)
                 report(row)

@@ -109,7 +109,7 @@ def scene_markdown(table: dict, threads: int = 1) -> str:
     """One scene's table as Markdown."""
     head = (f"### {table['scene']} ({table['n_prims']:,} primitives; {table['primary_rays']:,} primary rays "
             f"{table['image'][0]}x{table['image'][1]}, {table['shadow_rays']:,} shadow rays; {table['source']})\n\n")
-    cols = ["structure", "build s", "memory MB", "primary Mrays/s/thread", "shadow Mrays/s/thread",
+    cols = ["accel", "build s", "memory MB", "primary Mrays/s/thread", "shadow Mrays/s/thread",
             "render s", "tests/ray", "steps/ray", "render N_IT", "render N_TS", "exact (mismatch/rays)",
             "vs regular", "vs best regular", "vs Embree"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -148,7 +148,7 @@ def _scaled(rate, threads) -> str:
 
 def targets_markdown(items: list[dict]) -> str:
     if not items:
-        return "No target could be checked (a structure or Embree was missing).\n"
+        return "No target could be checked (an accel or Embree was missing).\n"
     lines = ["| target | scene | value | need | reached |", "|---|---|---|---|---|"]
     for t in items:
         lines.append(f"| {t['target']} | {t['scene']} | {t['value']:.2f} | {t['need']} | {'yes' if t['reached'] else 'NO'} |")
@@ -156,13 +156,13 @@ def targets_markdown(items: list[dict]) -> str:
 
 
 def scaling_markdown(scaling: dict) -> str:
-    lines = ["| family | structure | primitives | build s | memory MB | primary Mrays/s | us per ray |",
+    lines = ["| family | accel | primitives | build s | memory MB | primary Mrays/s | us per ray |",
              "|---|---|---|---|---|---|---|"]
     for p in scaling["points"]:
         lines.append(f"| {p['family']} | {p['label']} | {p['n_prims']:,} | {_t(p['build_s'], 4)} | "
                      f"{p['memory_bytes'] / 1e6:.2f} | {p['mrays_s']['median']:.3f} | {p['us_per_ray']:.3f} |")
     lines += ["", "Fitted growth exponents (least squares on log-log; y ~ n^k):", "",
-              "| family | structure | build time k | time per ray k | points |", "|---|---|---|---|---|"]
+              "| family | accel | build time k | time per ray k | points |", "|---|---|---|---|---|"]
     for f in scaling["fits"]:
         lines.append(f"| {f['family']} | {f['label']} | {_r(f['build_exponent'])} | {_r(f['ray_exponent'])} | {f['points']} |")
     return "\n".join(lines) + "\n"
@@ -188,7 +188,7 @@ def markdown(result: dict) -> str:
     out.append("## Targets\n")
     out.append(targets_markdown(result.get("targets", [])))
     if result.get("parallel"):
-        from core.bench.parallel import markdown as parallel_markdown
+        from core.bench.parallel import speedup_table as parallel_markdown
 
         out.append("## Parallel efficiency\n")
         par = result["parallel"]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.accel.query import intersect_prims
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.bench.compare import PAPER, primary_rays
 from core.bench.embree import rate
 from core.bench.timing import timed
@@ -29,10 +29,10 @@ FAMILIES = {
     "teapot": ("teapot", (4, 8, 16, 32, 64, 125), (4, 8, 16)),
 }
 HUGE_TEAPOT = 395  #: teapot tessellation of about 10M triangles (64 * 395^2)
-#: (label, kind, params) of the structures followed.  The regular grid is
+#: (label, kind, params) of the accels followed.  The regular grid is
 #: Woo's per-axis resolution at density 1: the n^(1/3) cube is hopeless on
 #: the sphereflake (see the comparators table), and its curve would say only that.
-STRUCTURES = (
+ACCELS = (
     ("regular_axis_1", "regular", {"resolution": "axis", "density": 1.0}),
     ("adaptive", "adaptive", dict(PAPER)),
     ("bvh", "bvh", {}),
@@ -63,8 +63,8 @@ def scaling_sizes(quick: bool, huge: bool = False) -> dict:
     return out
 
 
-def run_scaling(sizes: dict, *, size: int = 128, repeats: int = 3, structures=STRUCTURES, progress=None) -> dict:
-    """Measure every structure on every (family, size) of ``sizes``.
+def run_scaling(sizes: dict, *, size: int = 128, repeats: int = 3, accels=ACCELS, progress=None) -> dict:
+    """Measure every accel on every (family, size) of ``sizes``.
 
     Returns {"image": [size, size], "points": [{family, size, label, n_prims,
     build_s (timing), memory_bytes, rays, mrays_s (rate), us_per_ray}],
@@ -77,7 +77,7 @@ def run_scaling(sizes: dict, *, size: int = 128, repeats: int = 3, structures=ST
         for level in levels:
             scene = generate(gen, level)
             po, pd = primary_rays(scene_camera(scene).with_size(size, size))
-            for label, kind, params in structures:
+            for label, kind, params in accels:
                 build_t, s = timed(lambda: build_accel(scene, kind, **params), repeats)
                 intersect_prims(scene, s, po[:64], pd[:64])
                 tm, _ = timed(lambda: intersect_prims(scene, s, po, pd), repeats)
@@ -94,7 +94,7 @@ def run_scaling(sizes: dict, *, size: int = 128, repeats: int = 3, structures=ST
 
 
 def fits(points: list[dict]) -> list[dict]:
-    """Growth exponents per (family, structure) of scaling points."""
+    """Growth exponents per (family, accel) of scaling points."""
     out = []
     keys = sorted({(p["family"], p["label"]) for p in points})
     for family, label in keys:

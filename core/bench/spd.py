@@ -91,13 +91,13 @@ def conforms(name: str, count: str, got: int) -> bool:
             or (haines is not None and off(got, haines) <= HAINES_WITHIN))
 
 
-def counts(scene, structure) -> dict:
+def counts(scene, accel) -> dict:
     """The SPD procedure's ray counts of ``scene``'s own view: core.render's
     ray stats plus "secondary" and "secondary_hits" (reflected + refracted)."""
     from core.render.options import RenderOptions
     from core.render.tiles import render_image
 
-    _, stats = render_image(scene, structure, options=RenderOptions(sampling="corners", max_depth=5), tile=128)
+    _, stats = render_image(scene, accel, options=RenderOptions(sampling="corners", max_depth=5), tile=128)
     r = dict(stats["rays"])
     r["secondary"] = r["reflected"] + r["refracted"]
     r["secondary_hits"] = r["reflected_hits"] + r["refracted_hits"]
@@ -132,14 +132,14 @@ def add_scene_arguments(ap) -> None:
     """The options of a command over the SPD files of a folder (``each_scene``)."""
     ap.add_argument("--dir", default="../shared/spd", help="folder of SPD .nff files (default ../shared/spd)")
     ap.add_argument("--scenes", default=None, help="comma-separated names (default: every .nff there)")
-    ap.add_argument("--accel", default="adaptive", help="structure to trace with (default adaptive)")
+    ap.add_argument("--accel", default="adaptive", help="accel to trace with (default adaptive)")
 
 
 def each_scene(args):
-    """``(name, scene, structure)`` for every SPD file ``args`` names
+    """``(name, scene, accel)`` for every SPD file ``args`` names
     (add_scene_arguments), built with ``args.accel``, reporting each done on
     stderr.  SystemExit naming the folder when it holds none."""
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.scene.io import load_scene
 
     folder = Path(args.dir)
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     add_scene_arguments(ap)  # (the counts do not depend on --accel)
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the counts as JSON")
     args = ap.parse_args(argv)
-    rows = {name: counts(scene, structure) for name, scene, structure in each_scene(args)}
+    rows = {name: counts(scene, accel) for name, scene, accel in each_scene(args)}
     print(f"SPD conformance ({CONFORMANCE}):\n")
     print(report(rows))
     if args.json:

@@ -2,23 +2,23 @@
 acceleration structure, the hard ray families, compared with a reference.
 
 ``run_stress(...)`` is what ``adagrid bench --stress`` prints and what
-``python -m core.bench.stress`` runs; the tests in tests/core/test_stress_*.py
+``python -m core.bench.stress`` runs; the tests in tests/core/stress/test_stress_*.py
 use the same rays (``stress_rays``) and the same mismatch rule
 (``mismatches``), so a row with zero mismatches here is a case the suite
 passes.
 
-Mismatch rule (issue 3): a structure's nearest hit (t, prim) matches the
+Mismatch rule (issue 3): an accel's nearest hit (t, prim) matches the
 reference (t_ref, prim_ref) when both miss, or both hit with
 |t - t_ref| <= 1e-9 |t_ref| and either prim == prim_ref or prim is also hit
 at t_ref by its own primitive test (a tie).  The project's tie rule
-(equal t: the smaller primitive index wins) makes every structure agree with
+(equal t: the smaller primitive index wins) makes every accel agree with
 brute force bit for bit, which the tests assert on top of the rule.
 
 Directions: t is measured in units of the direction, so the suite's rays keep
 whatever length they are made with, including components of 1e-300 and 1e300
 (the facade rescales them exactly; see core.accel.query).
 
-Run: ``python -m core.bench.stress [--case C ...] [--structure S ...]
+Run: ``python -m core.bench.stress [--case C ...] [--accel S ...]
 [--rays N] [--repeat R]``; exit status 1 when any row has a mismatch.
 """
 
@@ -33,15 +33,15 @@ import numpy as np
 from core.accel._prims import hit_prim
 from core.accel.layout import KIND_BVH, KIND_GRID, NSTATS, STAT_GRID_ENTRIES, STAT_STEPS, geometry_of
 from core.accel.query import intersect_prims
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.bench.timing import run_times
 from core.scene.stress_scenes import STRESS_SCENES
 
 #: Relative tolerance on t of the mismatch rule (issue 3).
 T_REL = 1e-9
 
-#: (label, kind, params) of every structure the suite runs.
-STRUCTURES = (
+#: (label, kind, params) of every accel the suite runs.
+ACCELS = (
     ("brute", "brute", {}),
     ("regular_cubic", "regular", {"resolution": "cubic"}),
     ("regular_axis", "regular", {"resolution": "axis"}),
@@ -61,9 +61,9 @@ class Rays(NamedTuple):
     family: np.ndarray
 
 
-def build_all(scene, structures=STRUCTURES) -> dict:
-    """label -> Structure for every entry of ``structures``."""
-    return {label: build_accel(scene, kind, **params) for label, kind, params in structures}
+def build_all(scene, accels=ACCELS) -> dict:
+    """label -> Accel for every entry of ``accels``."""
+    return {label: build_accel(scene, kind, **params) for label, kind, params in accels}
 
 
 # -- rays -------------------------------------------------------------------------
@@ -86,7 +86,7 @@ def grid_planes(accel, grid: int = 0) -> list[np.ndarray]:
     return out
 
 
-def stress_rays(scene, structures: dict | None = None, n: int = 256, seed: int = 0) -> Rays:
+def stress_rays(scene, accels: dict | None = None, n: int = 256, seed: int = 0) -> Rays:
     """The suite's ray families over ``scene`` (about ``n`` rays each where a
     family is random; the deterministic families add what they need):
 
@@ -94,7 +94,7 @@ def stress_rays(scene, structures: dict | None = None, n: int = 256, seed: int =
     - ``axis``: exactly axis-parallel (the other components 0.0 or -0.0),
       through primitive centres, from outside the box and from inside;
     - ``voxel``: along voxel edges (two coordinates on voxel planes) and
-      through voxel corners, from each grid structure's root and first child;
+      through voxel corners, from each grid accel's root and first child;
     - ``graze``: tangent to spheres (through a silhouette point) and through
       cone rim points;
     - ``surface``: starting exactly on a primitive (triangle centroid and
@@ -141,9 +141,9 @@ def stress_rays(scene, structures: dict | None = None, n: int = 256, seed: int =
             inside = lo + span * rng.random((len(c), 3))
             add("axis", inside, d)
 
-    # voxel edges and corners of every grid structure
-    for st in (structures or {}).values():
-        acc = st.accel
+    # voxel edges and corners of every grid accel
+    for st in (accels or {}).values():
+        acc = st.arrays
         if int(acc.kind[0]) != KIND_GRID:
             continue
         for g in sorted({0, min(1, len(acc.grid_box) - 1)}):
@@ -260,14 +260,14 @@ def mismatches(scene, rays: Rays, ref_t, ref_p, t, p) -> np.ndarray:
     return np.flatnonzero(bad)
 
 
-def step_bound(structure) -> int:
+def step_bound(accel) -> int:
     """Most traversal steps (STAT_STEPS) one query may take.
 
     Grids: a ray crosses at most rx + ry + rz - 2 voxels of a grid (each step
     advances one index monotonically), and enters each grid at most once
     (mailboxed), so the bound is that sum over every grid.  BVH: each node is
     visited at most once.  Brute force takes no steps."""
-    acc = structure.accel
+    acc = accel.arrays
     kind = int(acc.kind[0])
     if kind == KIND_GRID:
         return int(np.maximum(acc.grid_res.sum(axis=1) - 2, 1).sum())
@@ -276,19 +276,19 @@ def step_bound(structure) -> int:
     return 0
 
 
-def per_query_steps(scene, structure, rays: Rays, index) -> np.ndarray:
+def per_query_steps(scene, accel, rays: Rays, index) -> np.ndarray:
     """int64 (k, 2): (steps, grid entries) of each ray ``index`` traced alone."""
     out = np.zeros((len(index), 2), np.int64)
     for j, i in enumerate(index):
         c = np.zeros(NSTATS, np.int64)
-        intersect_prims(scene, structure, rays.o[i:i + 1], rays.d[i:i + 1], rays.tmin[i:i + 1], counters=c)
+        intersect_prims(scene, accel, rays.o[i:i + 1], rays.d[i:i + 1], rays.tmin[i:i + 1], counters=c)
         out[j] = c[STAT_STEPS], c[STAT_GRID_ENTRIES]
     return out
 
 
-def cells_of(structure) -> int:
-    """Voxels of all grids of a structure together (0 for brute / BVH)."""
-    acc = structure.accel
+def cells_of(accel) -> int:
+    """Voxels of all grids of an accel together (0 for brute / BVH)."""
+    acc = accel.arrays
     return int(np.prod(acc.grid_res, axis=1).sum()) if len(acc.grid_res) else 0
 
 
@@ -297,29 +297,29 @@ def cells_of(structure) -> int:
 
 class Row(NamedTuple):
     case: str
-    structure: str
+    accel: str
     rays: int
     mismatches: int
     seconds: float
 
 
-def run_stress(cases=None, structures=None, *, rays: int = 256, seed: int = 0, repeat: int = 1) -> list[Row]:
-    """Trace every case's ``stress_rays`` through every structure; one Row
-    per (case, structure): rays traced, mismatches against brute force, and
+def run_stress(cases=None, accels=None, *, rays: int = 256, seed: int = 0, repeat: int = 1) -> list[Row]:
+    """Trace every case's ``stress_rays`` through every accel; one Row
+    per (case, accel): rays traced, mismatches against brute force, and
     the best-of-``repeat`` seconds of the query (the build and the kernel
     compilation excluded: a warm-up query runs first).
 
     ``cases``: names of core.scene.stress_scenes.STRESS_SCENES (None: all);
-    ``structures``: labels of STRUCTURES (None: all)."""
+    ``accels``: labels of ACCELS (None: all)."""
     names = list(STRESS_SCENES) if cases is None else list(cases)
     unknown = [c for c in names if c not in STRESS_SCENES]
-    chosen = [s for s in STRUCTURES if structures is None or s[0] in structures]
-    if unknown or (structures is not None and len(chosen) != len(set(structures))):
+    chosen = [s for s in ACCELS if accels is None or s[0] in accels]
+    if unknown or (accels is not None and len(chosen) != len(set(accels))):
         from core.errors import AdagridError
 
         raise AdagridError(
-            f"stress: unknown case or structure; cases: {', '.join(STRESS_SCENES)}; "
-            f"structures: {', '.join(s[0] for s in STRUCTURES)}"
+            f"stress: unknown case or accel; cases: {', '.join(STRESS_SCENES)}; "
+            f"accels: {', '.join(s[0] for s in ACCELS)}"
         )
     rows = []
     for case in names:
@@ -339,14 +339,14 @@ def run_stress(cases=None, structures=None, *, rays: int = 256, seed: int = 0, r
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m core.bench.stress", description=__doc__.splitlines()[0])
     parser.add_argument("--case", action="append", help="a stress case (repeatable; default all)")
-    parser.add_argument("--structure", action="append", help="a structure label (repeatable; default all)")
+    parser.add_argument("--accel", action="append", help="an accel label (repeatable; default all)")
     parser.add_argument("--rays", type=int, default=256, help="rays per random family (default 256)")
     parser.add_argument("--repeat", type=int, default=3, help="timing repeats, best kept (default 3)")
     args = parser.parse_args(argv)
-    rows = run_stress(args.case, args.structure, rays=args.rays, repeat=args.repeat)
-    print(f"{'case':20s} {'structure':14s} {'rays':>7s} {'mismatch':>8s} {'ms':>9s}")
+    rows = run_stress(args.case, args.accel, rays=args.rays, repeat=args.repeat)
+    print(f"{'case':20s} {'accel':14s} {'rays':>7s} {'mismatch':>8s} {'ms':>9s}")
     for r in rows:
-        print(f"{r.case:20s} {r.structure:14s} {r.rays:7d} {r.mismatches:8d} {1e3 * r.seconds:9.3f}")
+        print(f"{r.case:20s} {r.accel:14s} {r.rays:7d} {r.mismatches:8d} {1e3 * r.seconds:9.3f}")
     return 1 if any(r.mismatches for r in rows) else 0
 
 

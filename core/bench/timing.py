@@ -23,7 +23,7 @@ import math
 import statistics
 import time
 
-#: The structures whose builders ``compile_seconds`` warms by default.
+#: The accels whose builders ``compile_seconds`` warms by default.
 COMPILE_KINDS = ("brute", "regular", "adaptive", "bvh")
 
 
@@ -84,7 +84,7 @@ def compile_seconds(kinds=COMPILE_KINDS) -> dict:
     the render kernel and the query kernels, on a tiny scene; run before any
     timing so that no figure includes compilation."""
     from core.accel.query import intersect_prims, occluded
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.render.camera import eye_rays
     from core.render.tiles import scene_camera, warm_up
     from core.scene.generators import generate

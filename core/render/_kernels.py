@@ -55,7 +55,7 @@ transmitter's outward normal even when the ray leaves the solid (mount: 12 %
 fewer shadow rays, 71 % fewer blocked; this tracer with that one change gives
 mount +0.6 % shadow rays against their count), and it skips geometry within a
 fixed distance of a ray's origin (balls' secondary rays, see
-tests/core/test_spd_invariants.py).
+tests/core/render/test_spd_invariants.py).
 
 Self-intersection
 -----------------
@@ -68,7 +68,7 @@ vanish, a small absolute offset is used instead.  A fixed distance below
 which hits are ignored would not do: in the sphereflake, where spheres touch,
 one of about 0.01 makes reflected rays skip the front face of the neighbouring
 sphere and bounce inside it; that reproduces the published balls secondary-ray
-counts, 2.2 % and 5.7 % above exact geometry (tests/core/test_spd_invariants.py,
+counts, 2.2 % and 5.7 % above exact geometry (tests/core/render/test_spd_invariants.py,
 KNOWN_GAPS).
 """
 
@@ -373,7 +373,7 @@ def _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
     (core._parallel), colours into rgb, counts into counts_row int64
     (NCOUNTS,).  Its Scratch, stack and counters are allocated here once.  A
     point that is not ``owned`` (a corner shared with another tile) adds no
-    ray counts and has the structure counters put back as they were."""
+    ray counts and has the accel counters put back as they were."""
     n = li.shape[0]
     n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
     scratch = new_scratch(n_prims, acc.grid_box.shape[0])
@@ -393,11 +393,11 @@ def render_points(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
                   max_depth, ambient, chunk, rgb, counts):
     """Trace the eye rays of lattice points (li[k], lj[k]).
 
-    geom, acc: Geometry and Accel tuples.  mats float64 (nm, 8), prim_mat
+    geom, acc: Geometry and AccelArrays tuples.  mats float64 (nm, 8), prim_mat
     int64 (n,), lights float64 (nl, 6), bg float64 (3,), frame float64 (16,)
     (core.render.camera.CameraFrame).  li, lj float64 (n_pts,): lattice
     offsets in pixels from the screen centre (right, down).  owned uint8
-    (n_pts,): 1 = count this point's rays and structure work (a corner shared
+    (n_pts,): 1 = count this point's rays and accel work (a corner shared
     by two tiles is counted by one of them only).  rgb float64 (n_pts, 3) out:
     linear colour per point.  counts int64 (workers, NCOUNTS) out, zeroed by
     the caller: ray counts then STAT_* counters per worker, each worker taking

@@ -67,7 +67,7 @@ def _prims_worker(geom, acc, frame, li, lj, owned, chunk, w, workers, prim_out, 
 def primary_prims(geom, acc, frame, li, lj, owned, chunk, prim_out, counts):
     """Nearest primitive hit by the eye ray of each lattice point.
 
-    geom, acc: Geometry and Accel tuples; frame float64 (16,) (CameraFrame);
+    geom, acc: Geometry and AccelArrays tuples; frame float64 (16,) (CameraFrame);
     li, lj float64 (n,) lattice offsets; owned uint8 (n,): count this point.
     prim_out int64 (n,) out: global primitive index, -1 on a miss.  counts
     int64 (workers, NCOUNTS) out, zeroed by the caller: the queries are

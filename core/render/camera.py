@@ -33,7 +33,7 @@ For ``corners`` this is what the SPD ray counts require: the 513 corner rays
 of a 512-pixel image span exactly ``angle``.  Brute-force eye rays through
 that lattice hit the teapot 161,546 and the tetra 49,950 times, the published
 counts; letting the 512 pixel centres span ``angle`` instead (corners half a
-step outside) gives 49,797 for the tetra.  See tests/core/test_spd_invariants.py.
+step outside) gives 49,797 for the tetra.  See tests/core/render/test_spd_invariants.py.
 The two modes' fields of view therefore differ by one step in W (0.2 % at
 512 pixels).
 

@@ -11,7 +11,7 @@ from core.errors import AdagridError
 
 
 def register(subparsers) -> None:
-    from core.accel.structure import BUILDERS, DEFAULT_KIND
+    from core.accel.factory import BUILDERS, DEFAULT_KIND
 
     p = subparsers.add_parser(
         "render", help="render a scene to PNG",
@@ -37,7 +37,7 @@ def register(subparsers) -> None:
     p.add_argument("--tile", type=int, default=64, help="tile size in pixels (default 64)")
     p.add_argument("--stats", metavar="FILE.json", help="write ray statistics and timings as JSON")
     p.add_argument("--threads", type=int, help="numba threads (default: all CPUs)")
-    o = p.add_argument_group("turntable", "--orbit N renders N views around the scene with one structure and "
+    o = p.add_argument_group("turntable", "--orbit N renders N views around the scene with one accel and "
                              "writes them as one looping animation to -o (.png: animated PNG, .gif: GIF)")
     o.add_argument("--orbit", type=int, metavar="N", help="frames of a full turn about the camera's up axis")
     o.add_argument("--elevation", type=float, metavar="DEG",
@@ -48,26 +48,26 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def structure_info(structure) -> dict:
-    """JSON-safe description of a built Structure: kind, parameters, voxels, grids, bytes."""
-    acc = structure.accel
+def accel_info(accel) -> dict:
+    """JSON-safe description of a built Accel: kind, parameters, voxels, grids, bytes."""
+    acc = accel.arrays
     info = {
-        "kind": structure.kind,
-        "params": {k: v for k, v in structure.params.items() if isinstance(v, (int, float, str, bool, type(None)))},
+        "kind": accel.kind,
+        "params": {k: v for k, v in accel.params.items() if isinstance(v, (int, float, str, bool, type(None)))},
         "voxels": int(len(acc.cell_start) - 1),
         "grids": int(len(acc.grid_box)),
         "items": int(len(acc.items)),
         "nodes": int(len(acc.node_box)),
-        "memory_bytes": int(structure.nbytes),
+        "memory_bytes": int(accel.nbytes),
     }
-    build = {k: v for k, v in structure.stats.items() if isinstance(v, (int, float, str, bool))}
+    build = {k: v for k, v in accel.stats.items() if isinstance(v, (int, float, str, bool))}
     if build:
         info["build"] = build
     return info
 
 
 def run(args) -> int:
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.render.image import to_png
     from core.render.options import RenderOptions
     from core.render.tiles import num_threads, render_image, scene_camera, warm_up
@@ -92,7 +92,7 @@ def run(args) -> int:
         t0 = time.perf_counter()
         scene = load_scene(args.scene)
         t1 = time.perf_counter()
-        structure = build_accel(scene, args.accel)
+        accel = build_accel(scene, args.accel)
         t2 = time.perf_counter()
         camera = scene_camera(scene)
         if args.width is not None:
@@ -103,8 +103,8 @@ def run(args) -> int:
                 f"is {camera.width}x{camera.height}; give a reference of the same size (or --width/--height)"
             )
         if args.orbit is not None:
-            return _orbit(args, scene, structure, camera, options, t2 - t1)
-        rgb, stats = render_image(scene, structure, camera, options, tile=args.tile,
+            return _orbit(args, scene, accel, camera, options, t2 - t1)
+        rgb, stats = render_image(scene, accel, camera, options, tile=args.tile,
                                   progress=sys.stderr.isatty(), reference=reference)
         t3 = time.perf_counter()
     to_png(rgb, args.output)
@@ -121,7 +121,7 @@ def run(args) -> int:
                 "load_s": t1 - t0, "build_s": t2 - t1, "trace_s": t3 - t2,
                 "write_s": t4 - t3, "total_s": t4 - t0, "compile_s": compile_s,
             },
-            "structure": structure_info(structure),
+            "accel": accel_info(accel),
         }
         Path(args.stats).write_text(dumps(report, indent=2) + "\n")
     r = stats["rays"]
@@ -138,8 +138,8 @@ def run(args) -> int:
     return 0
 
 
-def _orbit(args, scene, structure, camera, options, build_s: float) -> int:
-    """``--orbit N``: N frames around the scene on the one structure, as one
+def _orbit(args, scene, accel, camera, options, build_s: float) -> int:
+    """``--orbit N``: N frames around the scene on the one accel, as one
     animation (and each frame's PNG with --frames-dir)."""
     from core.render.camera import camera_frame, orbit_cameras
     from core.render.image import ANIMATION_FORMATS, animation_bytes, to_8bit, to_png
@@ -161,7 +161,7 @@ def _orbit(args, scene, structure, camera, options, build_s: float) -> int:
     t0 = time.perf_counter()
     frames, total = [], None
     for k, cam in enumerate(cameras):
-        rgb, stats = render_image(scene, structure, cam, options, tile=args.tile)
+        rgb, stats = render_image(scene, accel, cam, options, tile=args.tile)
         frames.append(to_8bit(rgb))
         total = stats if total is None else merge_stats(total, stats)
         if frames_dir is not None:
@@ -175,8 +175,8 @@ def _orbit(args, scene, structure, camera, options, build_s: float) -> int:
                                                       "tile": args.tile, "frames": len(cameras)},
                   "options": options.to_dict(), **total,
                   "timing": {"build_s": build_s, "trace_s": trace_s},
-                  "structure": structure_info(structure)}
+                  "accel": accel_info(accel)}
         Path(args.stats).write_text(dumps(report, indent=2) + "\n")
-    print(f"{args.output}: {len(cameras)} frames of {camera.width}x{camera.height}, {structure.kind}, one build "
+    print(f"{args.output}: {len(cameras)} frames of {camera.width}x{camera.height}, {accel.kind}, one build "
           f"({build_s:.2f} s), traced in {trace_s:.2f} s", file=sys.stderr)
     return 0

@@ -3,7 +3,7 @@ area sampling.  ``core.render.tiles.render_tile`` hands a tile here when its
 options ask for ``samples > 1`` or ``sampling="adaptive"``.
 
 Both keep the tiling contract of core.render.tiles: a tile's pixels and ray
-counts depend only on (scene, structure, camera, options, tile rectangle),
+counts depend only on (scene, accel, camera, options, tile rectangle),
 so images stitched from tiles of any size are bit-identical.
 
 Samples per pixel
@@ -94,7 +94,7 @@ def sample_offsets(n: int):
 # --- samples per pixel --------------------------------------------------------
 
 
-def render_tile_samples(scene, structure, camera, x0: int, y0: int, x1: int, y1: int, options):
+def render_tile_samples(scene, accel, camera, x0: int, y0: int, x1: int, y1: int, options):
     """``render_tile`` for ``options.samples`` stratified rays per pixel, on the
     lattice (field of view) of ``options.sampling`` ("center" or "corners").
 
@@ -110,7 +110,7 @@ def render_tile_samples(scene, structure, camera, x0: int, y0: int, x1: int, y1:
     # Points ordered (row, column, sample).
     li = np.broadcast_to(xs[None, :, None] + ox[None, None, :], (ny, nx, n)).reshape(-1)
     lj = np.broadcast_to(ys[:, None, None] + oy[None, None, :], (ny, nx, n)).reshape(-1)
-    tracer = Tracer(scene, structure, cf, options, serial_below=SERIAL_POINTS)
+    tracer = Tracer(scene, accel, cf, options, serial_below=SERIAL_POINTS)
     rgb = tracer.colours(li, lj, np.ones(len(li), np.uint8)).reshape(ny, nx, n, 3)
     acc = rgb[:, :, 0].copy()
     for k in range(1, n):
@@ -144,7 +144,7 @@ def _split(rects):
     return kids[(kids[:, 2] > kids[:, 0]) & (kids[:, 3] > kids[:, 1])]
 
 
-def render_tile_adaptive(scene, structure, camera, x0: int, y0: int, x1: int, y1: int, options):
+def render_tile_adaptive(scene, accel, camera, x0: int, y0: int, x1: int, y1: int, options):
     """``render_tile`` for ``sampling="adaptive"`` (see the module docstring).
 
     Returns ``(rgb float32 (y1 - y0, x1 - x0, 3), stats)``."""
@@ -155,7 +155,7 @@ def render_tile_adaptive(scene, structure, camera, x0: int, y0: int, x1: int, y1
     w, h = cf.width, cf.height
     s = options.spacing
     threshold = options.threshold
-    tracer = Tracer(scene, structure, cf, options, serial_below=SERIAL_POINTS)
+    tracer = Tracer(scene, accel, cf, options, serial_below=SERIAL_POINTS)
 
     # -- the coarse squares touching the tile's corners, and their buffer -----
     a_lo, a_hi = max(0, (x0 - 1) // s), min(-(-w // s) - 1, x1 // s)
@@ -229,10 +229,10 @@ def render_tile_adaptive(scene, structure, camera, x0: int, y0: int, x1: int, y1
     return np.ascontiguousarray(pix, dtype=np.float32), stats
 
 
-def render_tile_sampled(scene, structure, camera, x0: int, y0: int, x1: int, y1: int, options):
+def render_tile_sampled(scene, accel, camera, x0: int, y0: int, x1: int, y1: int, options):
     """``render_tile`` for the options core.render.tiles hands over: adaptive
     sampling or more than one sample per pixel."""
     x0, y0, x1, y1 = (int(v) for v in (x0, y0, x1, y1))
     if options.sampling == "adaptive":
-        return render_tile_adaptive(scene, structure, camera, x0, y0, x1, y1, options)
-    return render_tile_samples(scene, structure, camera, x0, y0, x1, y1, options)
+        return render_tile_adaptive(scene, accel, camera, x0, y0, x1, y1, options)
+    return render_tile_samples(scene, accel, camera, x0, y0, x1, y1, options)

@@ -1,7 +1,7 @@
 """Ray statistics of a render: exact integer counts, summable over tiles.
 
 A render's raw counts are one int64 vector (``NCOUNTS``,): the ray counts
-``RAY_NAMES`` in slots ``[0, NRAYS)`` followed by the structure counters of
+``RAY_NAMES`` in slots ``[0, NRAYS)`` followed by the accel counters of
 core.accel.layout (``STAT_*``) in slots ``[NRAYS, NRAYS + NSTATS)``.
 ``stats_dict`` turns it into the dict that the CLI writes and the service
 returns::

@@ -1,6 +1,6 @@
 """Rendering by tiles: the unit of work of the CLI, the service and its workers.
 
-A tile's pixels and statistics depend only on (scene, structure, camera,
+A tile's pixels and statistics depend only on (scene, accel, camera,
 options, tile rectangle): every eye ray is a function of its global lattice
 point, and no state survives from one tile to the next.  So the image stitched
 from tiles of any size is bit-identical, and its statistics (summed with
@@ -41,7 +41,7 @@ def scene_camera(scene, camera: Camera | None = None) -> Camera:
     return framing_camera(scene)
 
 
-def render_tile(scene, structure, camera: Camera | None, x0: int, y0: int, x1: int, y1: int,
+def render_tile(scene, accel, camera: Camera | None, x0: int, y0: int, x1: int, y1: int,
                 options: RenderOptions | None = None):
     """Render the pixels [x0, x1) x [y0, y1) of ``camera``'s image.
 
@@ -55,16 +55,16 @@ def render_tile(scene, structure, camera: Camera | None, x0: int, y0: int, x1: i
         # Samples per pixel and adaptive area sampling (same tiling contract).
         from core.render.sampling import render_tile_sampled
 
-        return render_tile_sampled(scene, structure, camera, x0, y0, x1, y1, options)
+        return render_tile_sampled(scene, accel, camera, x0, y0, x1, y1, options)
     cf = camera_frame(camera, options.sampling)
     x0, y0, x1, y1 = (int(v) for v in (x0, y0, x1, y1))
     check_tile(cf, x0, y0, x1, y1)
     pix = np.empty((y1 - y0, x1 - x0, 3), np.float32)
-    counts = _trace_rect(scene, structure, cf, options, x0, y0, x1, y1, pix)
+    counts = _trace_rect(scene, accel, cf, options, x0, y0, x1, y1, pix)
     return pix, stats_dict(counts)
 
 
-def _trace_rect(scene, structure, cf, options: RenderOptions, x0: int, y0: int, x1: int, y1: int, out):
+def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: int, y1: int, out):
     """Trace the pixels [x0, x1) x [y0, y1) of centre or corner sampling in one
     parallel call (core._parallel's schedule) into ``out`` float32 (h, w, 3)
     and return their counts int64 (NCOUNTS,).  The rectangle is a tile, or a
@@ -83,7 +83,7 @@ def _trace_rect(scene, structure, cf, options: RenderOptions, x0: int, y0: int, 
     else:
         owned = np.ones(nx * ny, np.uint8)
 
-    tracer = Tracer(scene, structure, cf, options)
+    tracer = Tracer(scene, accel, cf, options)
     rgb = tracer.colours(li, lj, owned)
     # Imported here so that stats, tiling and options load without the traversal kernels.
     from core.render._kernels import pixel_means
@@ -131,7 +131,7 @@ def num_threads(threads: int | None):
         numba.set_num_threads(before)
 
 
-def render_image(scene, structure, camera: Camera | None = None, options: RenderOptions | None = None,
+def render_image(scene, accel, camera: Camera | None = None, options: RenderOptions | None = None,
                  *, tile: int = 64, threads: int | None = None, progress: bool = False, reference=None):
     """Render the whole image of ``camera`` (default: the scene's).
 
@@ -170,10 +170,10 @@ def render_image(scene, structure, camera: Camera | None = None, options: Render
         with num_threads(threads):
             for x0, y0, x1, y1 in rects:
                 if sampled:
-                    rgb, s = render_tile(scene, structure, camera, x0, y0, x1, y1, options)
+                    rgb, s = render_tile(scene, accel, camera, x0, y0, x1, y1, options)
                     stitch_tiles(cf.width, cf.height, [((x0, y0, x1, y1), rgb)], out=image)
                 else:  # a band of whole rows: a contiguous slice of the image
-                    s = stats_dict(_trace_rect(scene, structure, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
+                    s = stats_dict(_trace_rect(scene, accel, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
                 stats = merge_stats(stats, s)
                 if bar is not None and x1 == cf.width:
                     bar.update(y1 - y0)
@@ -190,7 +190,7 @@ def warm_up(kind: str = "brute") -> float:
     builder on a tiny scene with every primitive kind, a reflector, a
     transmitter and a light; returns the seconds it took.  Call before timing
     a render so that trace time excludes compilation."""
-    from core.accel.structure import build_accel
+    from core.accel.factory import build_accel
     from core.scene.model import Scene
 
     t0 = time.perf_counter()

@@ -5,8 +5,8 @@
   render kernel (cached on the scene).
 - ``check_tile(cf, x0, y0, x1, y1)``: a tile rectangle must be non-empty and
   inside the image.
-- ``Tracer``: one tile's kernel arguments (the structure checked against the
-  scene by core.accel.query.accel_of) and running ray counts; it traces
+- ``Tracer``: one tile's kernel arguments (the accel checked against the
+  scene by core.accel.query.arrays_of) and running ray counts; it traces
   batches of lattice points for colours or for the source primitive hit,
   each batch one kernel call on core._parallel's schedule.
 """
@@ -52,11 +52,11 @@ class Tracer:
     (``counts`` int64 (NCOUNTS,)).  ``serial_below``: a batch of fewer points
     runs on one thread (core._parallel.schedule); no result depends on it."""
 
-    def __init__(self, scene, structure, cf, options, *, serial_below: int = 0):
+    def __init__(self, scene, accel, cf, options, *, serial_below: int = 0):
         # Imported here, as the kernels are, so that tiling loads without the traversal kernels.
-        from core.accel.query import accel_of
+        from core.accel.query import arrays_of
 
-        self.accel = accel_of(scene, structure, "render")
+        self.acc = arrays_of(scene, accel, "render")
         self.geom = geometry_of(scene)
         self.arrays = render_arrays(scene)
         self.prim_source = np.ascontiguousarray(scene.prim_source, dtype=np.int64)
@@ -75,7 +75,7 @@ class Tracer:
             return rgb
         mats, prim_mat, lights, bg = self.arrays
         chunk, counts = schedule(n, NCOUNTS, serial_below=self.serial_below)
-        trace_points(self.geom, self.accel, mats, prim_mat, lights, bg, self.cf.frame,
+        trace_points(self.geom, self.acc, mats, prim_mat, lights, bg, self.cf.frame,
                      np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
                      self.options.max_depth, self.options.ambient, chunk, rgb, counts)
         self.counts += counts.sum(axis=0)
@@ -90,7 +90,7 @@ class Tracer:
         if n == 0:
             return prim
         chunk, counts = schedule(n, NCOUNTS, serial_below=self.serial_below)
-        prims_points(self.geom, self.accel, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
+        prims_points(self.geom, self.acc, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
                      np.ascontiguousarray(owned), chunk, prim, counts)
         self.counts += counts.sum(axis=0)
         hit = prim >= 0

@@ -1,6 +1,6 @@
 """The scene model: flat structure-of-arrays, ready for numba.
 
-Primitives are numbered globally in one order that every structure, kernel and
+Primitives are numbered globally in one order that every accel, kernel and
 statistic uses:
 
     [0, nt)              triangles
@@ -281,12 +281,12 @@ class Scene:
 
     # -- identity ------------------------------------------------------------
     def content_hash(self) -> str:
-        """Canonical SHA-256 (hex) of everything a render or a structure build
+        """Canonical SHA-256 (hex) of everything a render or an accel build
         reads but the camera: geometry, materials, lights, background and the
         modeler hierarchy (the adaptive build starts from its groups).
 
         Independent of the file's formatting, its name, the group names and
-        the camera; the structure cache is keyed by it.  A scene without
+        the camera; the accel cache is keyed by it.  A scene without
         groups hashes as it did before groups were part of the hash."""
         h = self._cache.get("hash")
         if h is None:

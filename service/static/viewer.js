@@ -1,9 +1,9 @@
 // adagrid viewer: uploads a scene, orbits a camera around it and shows the
 // service's renders, tile by tile, with their statistics and the boxes of the
-// structure drawn over them.  It uses the public API only:
+// accel drawn over them.  It uses the public API only:
 //   POST /v1/scenes, GET /v1/scenes/{id}, POST /v1/scenes/{id}/renders,
 //   GET /v1/renders/{id}, GET /v1/renders/{id}/image.png[?partial=1],
-//   DELETE /v1/renders/{id}, GET /v1/renders/{id}/structure.
+//   DELETE /v1/renders/{id}, GET /v1/renders/{id}/accel.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -101,7 +101,7 @@ const tenant = {
 async function switchTenant() {
   stopRender();
   view.scene = null; view.camera = null; view.shown = null;
-  structures.clear();
+  accels.clear();
   clearCanvas($("image")); clearCanvas($("overlay-canvas"));
   $("image").dataset.renderId = ""; $("image").dataset.status = "";
   $("stats").innerHTML = ""; $("sstats").innerHTML = ""; $("legend").innerHTML = "";
@@ -290,7 +290,7 @@ async function follow(run, full) {
       showStats(r);
       if (run.preview && view.dirty && !view.dragging) render(false);
       else if (run.preview && view.dirty) render(true);
-      else if (!run.preview) showStructure(r);
+      else if (!run.preview) showAccel(r);
       return;
     }
     if (r.status === "failed" || r.status === "cancelled") {
@@ -379,7 +379,7 @@ function showStats(r) {
   const raysPerS = t.trace_s > 0 && rays.total != null ? rays.total / t.trace_s : null;
   fillList($("stats"), [
     ["render", `${r.render_id.slice(0, 8)} · ${r.width}×${r.height}`],
-    ["structure", r.cache_hit ? "cache hit" : "built", r.cache_hit ? "hit" : "built", "cache"],
+    ["accel", r.cache_hit ? "cache hit" : "built", r.cache_hit ? "hit" : "built", "cache"],
     ["build time", fmt.s(t.build_s)],
     ["trace time", fmt.s(t.trace_s)],
     ["total time", fmt.s(t.total_s)],
@@ -391,24 +391,24 @@ function showStats(r) {
   ]);
 }
 
-// -- the structure overlay ------------------------------------------------------------------
-const structures = new Map(); // scene id + accel -> structure answer (boxes do not move with the camera)
+// -- the accel overlay ------------------------------------------------------------------
+const accels = new Map(); // scene id + accel -> accel answer (boxes do not move with the camera)
 const PALETTE = ["#ffffff", "#5fb3ff", "#ffc15f", "#7ddc7d", "#ff7de0", "#ff6b6b", "#b59cff", "#5fe0d8"];
 const colourOf = (depth) => PALETTE[Math.min(depth, PALETTE.length - 1)];
 const alphaOf = (depth, maxDepth) => (maxDepth === 0 ? 0.9 : 0.9 - (0.6 * depth) / maxDepth);
 
-async function showStructure(r) {
+async function showAccel(r) {
   const key = `${r.scene_id}|${JSON.stringify(r.accel)}`;
-  let s = structures.get(key);
+  let s = accels.get(key);
   if (!s) {
-    try { s = await api("GET", `/v1/renders/${r.render_id}/structure`); } catch (err) {
+    try { s = await api("GET", `/v1/renders/${r.render_id}/accel`); } catch (err) {
       fillList($("sstats"), [["boxes", err.message]]);
       return;
     }
     if (view.shown?.render.render_id !== r.render_id) return;
-    structures.set(key, s);
+    accels.set(key, s);
   }
-  view.structure = s;
+  view.accel = s;
   const maxDepth = s.depth.length ? Math.max(...s.depth) : 0;
   const slider = $("depth");
   if (slider.dataset.key !== key) {
@@ -446,7 +446,7 @@ function drawOverlay() {
   const canvas = $("overlay-canvas");
   clearCanvas(canvas);
   canvas.dataset.boxes = "0";
-  const s = view.structure, shown = view.shown;
+  const s = view.accel, shown = view.shown;
   $("depthval").textContent = $("depth").disabled ? "" : `≤ ${$("depth").value}`;
   if (!$("overlay").checked || !s || !shown || shown.render.scene_id !== view.scene?.scene_id) return;
   const cam = { ...shown.camera, width: canvas.width, height: canvas.height };
@@ -516,7 +516,7 @@ function openScene(meta) {
   stopRender();
   view.scene = meta;
   view.camera = cameraOf(meta);
-  view.structure = null;
+  view.accel = null;
   clearCanvas($("overlay-canvas"));
   render(false);
 }

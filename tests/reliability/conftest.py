@@ -377,7 +377,7 @@ def flake_nff(level: int) -> bytes:
 
 
 #: A render of several seconds for faults to land in: 256 tiles of the 820-sphere
-#: flake without a structure (~4 s of tracing on one thread).
+#: flake without an accel (~4 s of tracing on one thread).
 SLOW = {"accel": "brute", "width": 384, "height": 384, "tile": 24}
 
 

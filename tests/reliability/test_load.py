@@ -1,5 +1,5 @@
 """Scenarios 5 and 6, load without faults: 50 concurrent small renders of
-several scenes, views and structures, twice, every one byte-identical to
+several scenes, views and accels, twice, every one byte-identical to
 ``adagrid render`` with the API's memory flat from the first round to the
 second; and a flood of concurrent uploads of big non-convex polygons, during
 which health and liveness answer each request within 1 s and nothing
@@ -18,7 +18,7 @@ import httpx
 from tests.reliability.conftest import RECOVER_S, flake_nff, note, render_body, rounds
 from tests.service.conftest import OTHER_SCENE, SCENE
 
-#: Scenes (two views of one of them: two scene ids) and the structure each renders with.
+#: Scenes (two views of one of them: two scene ids) and the accel each renders with.
 VIEWS = [
     (SCENE, "adaptive"),
     (SCENE.replace(b"from 0 -6 2", b"from 3 -5 2.5"), "bvh"),

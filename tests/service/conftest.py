@@ -63,3 +63,20 @@ def wait_finished(client, path: str, headers=None, timeout: float = 120.0) -> di
         if time.monotonic() > deadline:
             raise AssertionError(f"{path} still {body['status']} after {timeout} s: {body}")
         time.sleep(0.02)
+
+
+def upload(client, data: bytes = SCENE, headers=None, filename: str = "scene.nff") -> str:
+    """Upload ``data``; its scene id (the upload must be accepted)."""
+    resp = client.post(f"/v1/scenes?filename={filename}", content=data, headers=headers)
+    assert resp.status_code in (200, 201), resp.text
+    return resp.json()["scene_id"]
+
+
+def render(client, scene_id: str, body=None, headers=None, *, done: bool = True, timeout: float = 120.0) -> dict:
+    """Request a render and wait for it; its last status body (``done``: which must say done)."""
+    resp = client.post(f"/v1/scenes/{scene_id}/renders", json=body or {}, headers=headers)
+    assert resp.status_code == 202, resp.text
+    out = wait_done(client, resp.json()["render_id"], headers=headers, timeout=timeout)
+    if done:
+        assert out["status"] == "done", out
+    return out

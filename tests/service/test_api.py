@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.render.image import png_bytes
 from core.render.options import RenderOptions
 from core.render.tiles import render_image
@@ -207,7 +207,7 @@ def test_render_is_bit_identical_to_the_cli_and_second_view_hits_the_cache(clien
     assert image.content == png  # other tile size than the CLI's 64, same bytes
     assert body["stats"]["rays"] == stats["rays"] and body["stats"]["tests"] == stats["tests"]
 
-    # A second view of the same scene reuses the structure.
+    # A second view of the same scene reuses the accel.
     view = {"from": [3, -5, 3], "width": 24, "height": 20}
     second = client.post(f"/v1/scenes/{sid}/renders", json={"camera": view, "accel": {"kind": KIND},
                                                              "sampling": "corners"}).json()
@@ -288,9 +288,9 @@ def test_concurrent_renders_of_a_new_scene_build_once(client):
     assert sorted(b["cache_hit"] for b in bodies) == [False, True, True]
 
 
-def test_the_same_geometry_with_another_camera_is_its_own_upload_sharing_one_structure(client):
+def test_the_same_geometry_with_another_camera_is_its_own_upload_sharing_one_accel(client):
     """An upload's camera is what it gets back and what its renders use by
-    default; the structure (view-independent) is built once for both."""
+    default; the accel (view-independent) is built once for both."""
     other_view = SCENE.replace(b"from 0 -6 2", b"from 5 -4 3")
     assert other_view != SCENE
     first, second = upload(client).json(), upload(client, other_view).json()
@@ -309,9 +309,9 @@ def test_the_same_geometry_with_another_camera_is_its_own_upload_sharing_one_str
     assert client.app.state.executor.cache.builds == 1
 
 
-def test_grouped_and_ungrouped_files_of_one_geometry_get_their_own_structures(client):
+def test_grouped_and_ungrouped_files_of_one_geometry_get_their_own_accels(client):
     """The adaptive build reads the OBJ groups: the groups are part of the
-    structure's key, and the two builds differ."""
+    accel's key, and the two builds differ."""
     plain = b"".join(b"v %d 0 0\nv %d 1 0\nv %d 0 1\n" % (i, i, i) for i in range(8))
     faces = b"".join(b"f %d %d %d\n" % (3 * i + 1, 3 * i + 2, 3 * i + 3) for i in range(8))
     grouped = plain + b"g left\n" + faces[: faces.index(b"f 13")] + b"g right\n" + faces[faces.index(b"f 13"):]
@@ -370,7 +370,7 @@ def test_closing_the_app_mid_render_lets_its_render_thread_end():
     ({"sampling": "center", "options": {"sampling": "corners"}}, "twice"),
     ({"options": {"max_depth": 0}}, "max_depth"),
     ({"camera": {"from": [0, 0, 0.5]}}, "zero length"),  # eye at the look-at point
-    # build parameters: checked when the render is asked for (core.accel.structure.resolve_params)
+    # build parameters: checked when the render is asked for (core.accel.factory.resolve_params)
     ({"accel": {"kind": "adaptive", "params": {"f": -1}}}, "f=-1"),
     ({"accel": {"kind": "adaptive", "params": {"m": 0}}}, "m=0"),
     ({"accel": {"kind": "adaptive", "params": {"max_cells": 0}}}, "max_cells"),

@@ -1,5 +1,5 @@
 """Batches (embedded mode): many views of one scene from one request share
-one structure build, give frames byte-identical to single renders of the same
+one accel build, give frames byte-identical to single renders of the same
 cameras and one animation of them, and refuse every bad view up front."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.render.camera import orbit_cameras
 from core.render.image import png_bytes
 from core.render.options import RenderOptions
@@ -46,7 +46,7 @@ def test_an_spd_teapot_orbit_builds_once_and_every_frame_equals_its_single_rende
         assert final["status"] == "done" and final["frames_done"] == final["frames_total"] == 36, final
         assert final["builds"] == 1 and c.app.state.executor.cache.builds == 1
         scene = load_scene_bytes(data, "teapot.nff")
-        structure = build_accel(scene, "adaptive")
+        accel = build_accel(scene, "adaptive")
         cams = orbit_cameras(scene.camera.with_size(256, 256), 36)
         pngs = []
         for k, frame in enumerate(final["frames"]):
@@ -54,7 +54,7 @@ def test_an_spd_teapot_orbit_builds_once_and_every_frame_equals_its_single_rende
             assert camera_from_dict({"eye": cam["from"], **{f: v for f, v in cam.items() if f != "from"}}) == cams[k]
             png = c.get(f"/v1/batches/{final['batch_id']}/frames/{k}.png").content
             if k % 7 == 0:  # every seventh frame against the library's render of the same camera
-                rgb, _ = render_image(scene, structure, cams[k], RenderOptions())
+                rgb, _ = render_image(scene, accel, cams[k], RenderOptions())
                 assert png == png_bytes(rgb), k
             pngs.append(png)
         anim = c.get(f"/v1/batches/{final['batch_id']}/animation.png")
@@ -82,7 +82,7 @@ def test_a_camera_list_renders_each_view_and_a_gif_of_them():
         gif = c.get(f"/v1/batches/{final['batch_id']}/animation.gif")
         assert gif.status_code == 200 and Image.open(io.BytesIO(gif.content)).n_frames == 3
         assert c.get(f"/v1/batches/{final['batch_id']}/frames/3.png").status_code == 404
-        # A second batch of the same scene and accel finds the structure cached.
+        # A second batch of the same scene and accel finds the accel cached.
         again = _wait(c, c.post(f"/v1/scenes/{sid}/batches", json={"cameras": views[:2], "sampling": "corners",
                                                                     "accel": {"kind": "regular"}}).json()["batch_id"])
         assert again["builds"] == 0 and all(f["cache_hit"] for f in again["frames"])

@@ -1,4 +1,4 @@
-"""The structure cache's key and the embedded in-memory LRU."""
+"""The accel cache's key and the embedded in-memory LRU."""
 
 from __future__ import annotations
 
@@ -10,16 +10,16 @@ import pytest
 
 from core.accel.layout import FORMAT_VERSION
 from core.errors import Cancelled
-from service.cache import StructureCache, structure_key
+from service.cache import AccelCache, accel_key
 from tests.worker.conftest import wait_for
 
 
 def test_key_is_canonical_in_params_and_names_what_it_must():
-    a = structure_key("abc", "adaptive", {"f": 2.0, "m": 0.1})
-    assert a == structure_key("abc", "adaptive", {"m": 0.1, "f": 2.0})
-    assert a != structure_key("abc", "adaptive", {"f": 1.5, "m": 0.1})
-    assert a != structure_key("abd", "adaptive", {"f": 2.0, "m": 0.1})
-    assert a != structure_key("abc", "regular", {"f": 2.0, "m": 0.1})
+    a = accel_key("abc", "adaptive", {"f": 2.0, "m": 0.1})
+    assert a == accel_key("abc", "adaptive", {"m": 0.1, "f": 2.0})
+    assert a != accel_key("abc", "adaptive", {"f": 1.5, "m": 0.1})
+    assert a != accel_key("abd", "adaptive", {"f": 2.0, "m": 0.1})
+    assert a != accel_key("abc", "regular", {"f": 2.0, "m": 0.1})
     assert a.startswith("abc-adaptive-") and a.endswith(f"-v{FORMAT_VERSION}")
 
 
@@ -28,7 +28,7 @@ def _s(nbytes):
 
 
 def test_lru_drops_least_recently_used_past_the_byte_budget():
-    cache = StructureCache(max_bytes=250)
+    cache = AccelCache(max_bytes=250)
     for key in "abc":
         cache.put(key, _s(100))
     assert cache.get("a") is None and cache.get("b") is not None  # a dropped; b now most recent
@@ -39,7 +39,7 @@ def test_lru_drops_least_recently_used_past_the_byte_budget():
 
 
 def test_concurrent_misses_build_once():
-    cache = StructureCache(max_bytes=10**9)
+    cache = AccelCache(max_bytes=10**9)
     calls = []
 
     def build(cancelled):
@@ -57,7 +57,7 @@ def test_concurrent_misses_build_once():
 
 
 def test_a_build_stops_only_when_no_waiting_caller_wants_it():
-    cache = StructureCache(max_bytes=10**9)
+    cache = AccelCache(max_bytes=10**9)
     started, release = threading.Event(), threading.Event()
     want = {"a": True, "b": True}
     seen = []
@@ -86,7 +86,7 @@ def test_a_build_stops_only_when_no_waiting_caller_wants_it():
     b = threading.Thread(target=call, args=("b",))
     b.start()
     assert wait_for(lambda: cache.busy("k") == 2, 30.0)
-    want["a"] = False  # the builder's own caller is cancelled; b still waits for the structure
+    want["a"] = False  # the builder's own caller is cancelled; b still waits for the accel
     release.set()
     a.join(30)
     b.join(30)
@@ -97,7 +97,7 @@ def test_a_build_stops_only_when_no_waiting_caller_wants_it():
 
 
 def test_a_waiter_that_still_wants_it_builds_after_a_stopped_build():
-    cache = StructureCache(max_bytes=10**9)
+    cache = AccelCache(max_bytes=10**9)
     calls = []
 
     def stopped(cancelled):

@@ -1,4 +1,4 @@
-"""The embedded executor: a structure build that every waiting render has
+"""The embedded executor: an accel build that every waiting render has
 cancelled stops and caches nothing; one that another render still waits for
 goes on and serves it (issue 16, item 10)."""
 
@@ -8,10 +8,10 @@ import io
 
 import pytest
 
-from core.accel.structure import resolve_params
+from core.accel.factory import resolve_params
 from core.scene.generators import teapot
 from core.scene.nff import write_nff
-from service.cache import structure_key
+from service.cache import accel_key
 from tests.service.conftest import SCENE, make_client, wait_done
 from tests.worker.conftest import wait_for
 
@@ -37,11 +37,11 @@ def _status(client, rid):
 
 
 def _two_slow_renders(client, slow_scene):
-    """Two renders of one structure (two views): the first builds it, the
-    second waits.  Returns (render ids, the structure's cache key)."""
+    """Two renders of one accel (two views): the first builds it, the
+    second waits.  Returns (render ids, the accel's cache key)."""
     scene = client.post("/v1/scenes?filename=teapot.nff", content=slow_scene).json()
     sid = scene["scene_id"]
-    key = structure_key(scene["content_hash"], SLOW["kind"], resolve_params(SLOW["kind"], SLOW["params"]))
+    key = accel_key(scene["content_hash"], SLOW["kind"], resolve_params(SLOW["kind"], SLOW["params"]))
     rids = []
     for width in (24, 32):
         resp = client.post(f"/v1/scenes/{sid}/renders", json={"camera": {"width": width, "height": 24}, "accel": SLOW})

@@ -55,3 +55,52 @@ def test_protocol_imports_neither_stack():
     forbidden = {"service", "rq", "redis", "fastapi", "starlette", "core", "numpy"}
     assert "worker" in loaded
     assert not (loaded & forbidden), f"worker.protocol pulls in {sorted(loaded & forbidden)}"
+
+
+def _core_imports(path):
+    """(line, module, names) of every import of core in a source file, those
+    inside functions too."""
+    import ast
+
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == "core" or a.name.startswith("core."):
+                    yield node.lineno, a.name, None
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module \
+                and (node.module == "core" or node.module.startswith("core.")):
+            yield node.lineno, node.module, [a.name for a in node.names]
+
+
+def test_service_and_worker_use_only_the_public_face_of_core():
+    """core's one face: service and worker import names from ``core`` itself
+    (core.__all__), never a module inside it; their benchmark harnesses may
+    also import core.bench's face (core.bench.__all__)."""
+    from pathlib import Path
+
+    import core
+    import core.bench
+
+    root = Path(core.__file__).resolve().parent.parent
+    faces = {"core": set(core.__all__), "core.bench": set(core.bench.__all__)}
+    seen, bad = 0, []
+    for path in sorted((root / "service").rglob("*.py")) + sorted((root / "worker").rglob("*.py")):
+        allowed = {"core", "core.bench"} if path.name == "bench.py" else {"core"}
+        for line, module, names in _core_imports(path):
+            seen += 1
+            where = f"{path.relative_to(root)}:{line}"
+            if module not in allowed or names is None:
+                bad.append(f"{where} imports {module} (use `from core import NAME`)")
+            else:
+                bad.extend(f"{where}: {module}.{n} is not in {module}.__all__" for n in names if n not in faces[module])
+    assert seen > 20  # the walk really read the imports
+    assert not bad, "\n".join(bad)
+
+
+def test_every_public_name_of_core_resolves():
+    import core
+    import core.bench
+
+    for face in (core, core.bench):
+        for name in face.__all__:
+            assert getattr(face, name) is not None, f"{face.__name__}.{name}"

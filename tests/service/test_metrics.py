@@ -13,12 +13,12 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from core.errors import AdagridError
 from service.metrics import BUILD_BUCKETS, TILE_BUCKETS
-from tests.service.conftest import OTHER_SCENE, SCENE, make_client, wait_done
+from tests.service.conftest import OTHER_SCENE, SCENE, make_client, render
 from tests.worker.conftest import wait_for
 
 #: Every family GET /metrics must serve, by its name in the text format.
 NAMES = {"adagrid_renders", "adagrid_tiles_traced", "adagrid_tile_seconds", "adagrid_rays_traced",
-         "adagrid_rays_per_second", "adagrid_structure_builds", "adagrid_build_seconds", "adagrid_structure_cache",
+         "adagrid_rays_per_second", "adagrid_accel_builds", "adagrid_build_seconds", "adagrid_accel_cache",
          "adagrid_queue_depth", "adagrid_workers_live"}
 BODY = {"accel": {"kind": "regular"}, "tile_size": 8}
 
@@ -62,11 +62,11 @@ def expected(renders: dict, tiles: int = 0, rays: int = 0, builds: int = 0, cach
     if rays:
         out[("adagrid_rays_traced_total", ())] = rays
     if builds:
-        out[("adagrid_structure_builds_total", ())] = builds
+        out[("adagrid_accel_builds_total", ())] = builds
         out[("adagrid_build_seconds_count", ())] = builds
         out[("adagrid_build_seconds_bucket", (("le", "+Inf"),))] = builds
     for result, n in (cache or {}).items():
-        out[("adagrid_structure_cache_total", (("result", result),))] = n
+        out[("adagrid_accel_cache_total", (("result", result),))] = n
     return out
 
 
@@ -83,10 +83,6 @@ def check_histogram(m: dict, name: str, bounds) -> None:
     assert (value(m, f"{name}_sum") > 0) == (counts[-1] > 0)
 
 
-def _render(client, sid: str, body=BODY) -> dict:
-    resp = client.post(f"/v1/scenes/{sid}/renders", json=body)
-    assert resp.status_code == 202, resp.text
-    return wait_done(client, resp.json()["render_id"])
 
 
 @pytest.fixture
@@ -95,15 +91,10 @@ def client():
         yield c
 
 
-def test_a_render_then_a_second_view_move_the_counters_by_exact_amounts(client):
-    sid = client.post("/v1/scenes?filename=s.nff", content=SCENE).json()["scene_id"]
-    m0 = scrape(client)
-    assert value(m0, "adagrid_workers_live") == 2 and value(m0, "adagrid_queue_depth") == 0
-    assert value(m0, "adagrid_rays_per_second") == 0  # nothing traced yet: 0, not NaN
-
-    first = _render(client, sid)
-    assert first["status"] == "done" and first["cache_hit"] is False
-    m1 = scrape(client)
+def check_first_render(m0: dict, m1: dict, first: dict) -> None:
+    """The scrapes before (m0) and after (m1) the first render of a new scene,
+    ``first`` its status body: every counter moved by exactly that render (one
+    build, one cache miss, its tiles and rays) and the histograms agree."""
     moved = delta(m1, m0)
     assert without_seconds(moved) == expected({"submitted": 1, "done": 1}, tiles=first["tiles_total"],
                                               rays=first["stats"]["rays"]["total"], builds=1, cache={"miss": 1})
@@ -114,8 +105,19 @@ def test_a_render_then_a_second_view_move_the_counters_by_exact_amounts(client):
     assert value(m1, "adagrid_rays_per_second") == pytest.approx(
         value(m1, "adagrid_rays_traced_total") / value(m1, "adagrid_tile_seconds_sum"))
 
-    # Another view of the same structure: no build, a cache hit.
-    second = _render(client, sid, dict(BODY, camera={"width": 24, "height": 16}))
+def test_a_render_then_a_second_view_move_the_counters_by_exact_amounts(client):
+    sid = client.post("/v1/scenes?filename=s.nff", content=SCENE).json()["scene_id"]
+    m0 = scrape(client)
+    assert value(m0, "adagrid_workers_live") == 2 and value(m0, "adagrid_queue_depth") == 0
+    assert value(m0, "adagrid_rays_per_second") == 0  # nothing traced yet: 0, not NaN
+
+    first = render(client, sid, BODY, done=False)
+    assert first["status"] == "done" and first["cache_hit"] is False
+    m1 = scrape(client)
+    check_first_render(m0, m1, first)
+
+    # Another view of the same accel: no build, a cache hit.
+    second = render(client, sid, dict(BODY, camera={"width": 24, "height": 16}), done=False)
     assert second["status"] == "done" and second["cache_hit"] is True
     moved = delta(scrape(client), m1)
     assert without_seconds(moved) == expected({"submitted": 1, "done": 1}, tiles=second["tiles_total"],
@@ -154,12 +156,12 @@ def test_a_failed_render_counts_once(client, monkeypatch):
     executor = client.app.state.executor
 
     def refuse(*args, **kwargs):
-        raise AdagridError("this structure cannot be built (the test says so)")
+        raise AdagridError("this accel cannot be built (the test says so)")
 
     monkeypatch.setattr(executor.cache, "get_or_build", refuse)
     sid = client.post("/v1/scenes?filename=s.nff", content=SCENE).json()["scene_id"]
     m0 = scrape(client)
-    assert _render(client, sid)["status"] == "failed"
+    assert render(client, sid, BODY, done=False)["status"] == "failed"
     assert without_seconds(delta(scrape(client), m0)) == expected({"submitted": 1, "failed": 1})
 
 
@@ -167,6 +169,6 @@ def test_each_app_counts_its_own(client):
     with make_client(threads=1) as other:
         before = scrape(other)
         sid = client.post("/v1/scenes?filename=o.nff", content=OTHER_SCENE).json()["scene_id"]
-        assert _render(client, sid)["status"] == "done"
+        assert render(client, sid, BODY, done=False)["status"] == "done"
         after = scrape(other)
         assert delta(after, before) == {} and value(after, "adagrid_workers_live") == 1

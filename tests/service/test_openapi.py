@@ -19,7 +19,7 @@ from schemathesis.config import SchemathesisConfig
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
 from core.accel.params import Choice, Flag, Number, Whole
-from core.accel.structure import BUILDERS, accel_params, param_specs, params_schema, resolve_params
+from core.accel.factory import BUILDERS, accel_params, param_specs, params_schema, resolve_params
 from core.errors import ParamError
 from core.render.options import MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING
 from service.main import create_app

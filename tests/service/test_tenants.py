@@ -1,6 +1,6 @@
-"""Tenants share built structures but learn nothing of each other's use of
+"""Tenants share built accels but learn nothing of each other's use of
 the cache (issue 16, item 5), on the embedded executor: ``cache_hit`` is true
-only for an owner that has had the structure before; to an owner new to it
+only for an owner that has had the accel before; to an owner new to it
 its first render reports the build it would have paid for."""
 
 from __future__ import annotations
@@ -8,55 +8,45 @@ from __future__ import annotations
 import threading
 from types import SimpleNamespace
 
-from service.cache import StructureCache
+from service.cache import AccelCache
 from service.store import render_public
-from tests.service.conftest import OTHER_SCENE, SCENE, make_client, wait_done
+from tests.service.conftest import OTHER_SCENE, SCENE, make_client, render, upload, wait_done
 
 K1, K2 = {"X-API-Key": "key-1"}, {"X-API-Key": "key-2"}
 BODY = {"accel": {"kind": "regular"}, "tile_size": 16}
 
 
-def _upload(c, headers, data=SCENE) -> str:
-    resp = c.post("/v1/scenes?filename=scene.nff", content=data, headers=headers)
-    assert resp.status_code in (200, 201), resp.text
-    return resp.json()["scene_id"]
 
 
-def _render(c, sid, headers) -> dict:
-    resp = c.post(f"/v1/scenes/{sid}/renders", json=BODY, headers=headers)
-    assert resp.status_code == 202, resp.text
-    body = wait_done(c, resp.json()["render_id"], headers=headers)
-    assert body["status"] == "done", body
-    return body
 
 
 def test_a_second_tenant_is_told_of_its_own_first_build_not_of_the_first_tenants():
     with make_client(api_keys=["key-1", "key-2"]) as c:
         cache = c.app.state.executor.cache
-        sid = _upload(c, K1)
-        first = _render(c, sid, K1)
+        sid = upload(c, SCENE, K1)
+        first = render(c, sid, BODY, K1)
         assert first["cache_hit"] is False and first["timings"]["build_s"] > 0
         assert cache.builds == 1
 
-        assert _upload(c, K2) == sid  # the same bytes: the same upload id, shared structure
-        k2_first = _render(c, sid, K2)
+        assert upload(c, SCENE, K2) == sid  # the same bytes: the same upload id, shared accel
+        k2_first = render(c, sid, BODY, K2)
         # Served from k1's build (no second build), but told as k2's own build.
         assert cache.builds == 1
         assert k2_first["cache_hit"] is False
         assert k2_first["timings"]["build_s"] == first["timings"]["build_s"]
-        k2_second = _render(c, sid, K2)
+        k2_second = render(c, sid, BODY, K2)
         assert k2_second["cache_hit"] is True and k2_second["timings"]["build_s"] == 0
 
         # k1 is unaffected: its first render still reads as the build, its next as a hit.
         again = c.get(f"/v1/renders/{first['render_id']}", headers=K1).json()
         assert again["cache_hit"] is False and again["timings"]["build_s"] == first["timings"]["build_s"]
-        k1_second = _render(c, sid, K1)
+        k1_second = render(c, sid, BODY, K1)
         assert k1_second["cache_hit"] is True and k1_second["timings"]["build_s"] == 0
         assert cache.builds == 1
 
 
-def test_concurrent_first_renders_look_the_same_whoever_built_the_structure():
-    """Three renders at once of a structure new to the tenant: one build and
+def test_concurrent_first_renders_look_the_same_whoever_built_the_accel():
+    """Three renders at once of an accel new to the tenant: one build and
     two hits, whether the tenant builds it or another tenant already had."""
     def three_at_once(c, sid, headers) -> list[dict]:
         ids, barrier = [], threading.Barrier(3)
@@ -71,9 +61,9 @@ def test_concurrent_first_renders_look_the_same_whoever_built_the_structure():
         return sorted((wait_done(c, rid, headers=headers) for rid in ids), key=lambda b: b["cache_hit"])
 
     with make_client(api_keys=["key-1", "key-2"]) as c:
-        sid = _upload(c, K1, OTHER_SCENE)
+        sid = upload(c, OTHER_SCENE, K1)
         alone = three_at_once(c, sid, K1)  # k1 builds it
-        assert _upload(c, K2, OTHER_SCENE) == sid
+        assert upload(c, OTHER_SCENE, K2) == sid
         after = three_at_once(c, sid, K2)  # k2 finds it built
         assert c.app.state.executor.cache.builds == 1
         for bodies in (alone, after):
@@ -83,7 +73,7 @@ def test_concurrent_first_renders_look_the_same_whoever_built_the_structure():
 
 
 def test_the_cache_records_owners_per_entry_and_forgets_them_with_it():
-    cache = StructureCache(max_bytes=150)
+    cache = AccelCache(max_bytes=150)
     s, built, _ = cache.get_or_build("a", lambda *_: SimpleNamespace(nbytes=100), owner="k1")
     assert built and cache.own("a", "k1") == (False, cache.own("a", "k2")[1])  # the builder had it
     seconds = cache.own("a", "k2")[1]
@@ -101,6 +91,6 @@ def test_render_public_is_the_one_place_the_facts_are_combined():
                         "width": 8, "height": 8}}
     view = lambda **facts: (lambda p: (p.cache_hit, p.timings.build_s))(render_public("r", dict(state, **facts)))  # noqa: E731
     assert view() == (None, 0.0)  # not known yet
-    assert view(cache_hit=False, build_s=2.0, owner_new=True, structure_build_s=2.0) == (False, 2.0)
+    assert view(cache_hit=False, build_s=2.0, owner_new=True, accel_build_s=2.0) == (False, 2.0)
     assert view(cache_hit=True, build_s=0.0) == (True, 0.0)
-    assert view(cache_hit=True, build_s=0.0, owner_new=True, structure_build_s=3.5) == (False, 3.5)
+    assert view(cache_hit=True, build_s=0.0, owner_new=True, accel_build_s=3.5) == (False, 3.5)

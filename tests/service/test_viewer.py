@@ -205,7 +205,7 @@ def test_the_page_projects_points_as_the_renderer_traces_them(page, server):
         assert np.abs(got - want).max() < 1e-6
 
 
-def test_the_structure_overlay_draws_when_toggled(page, server):
+def test_the_accel_overlay_draws_when_toggled(page, server):
     open_page(page, server)
     upload(page)
     wait_image(page)
@@ -252,8 +252,8 @@ def test_api_keys_the_page_asks_and_each_key_sees_its_own(page, keyed_server):
     with keyed_server.api("key-one") as one, keyed_server.api("key-two") as two:
         assert one.get(f"/v1/renders/{rid}").status_code == 200
         assert two.get(f"/v1/renders/{rid}").status_code == 404
-        assert two.get(f"/v1/renders/{rid}/structure").status_code == 404
-        assert one.get(f"/v1/renders/{rid}/structure").status_code == 200
+        assert two.get(f"/v1/renders/{rid}/accel").status_code == 404
+        assert one.get(f"/v1/renders/{rid}/accel").status_code == 200
     scene_id = page.get_attribute("#image", "data-scene-id")
     listed = "Array.from(document.querySelectorAll('#scenes option'), o => o.value).filter(Boolean)"
     assert page.evaluate(listed) == [scene_id]

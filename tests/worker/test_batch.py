@@ -49,7 +49,7 @@ def test_claims_lease_each_tile_and_stores_results_in_one_call(env):
     assert {f"{keys['lease']}0", f"{keys['lease']}1"} <= set(STATE.leases.held())  # renewed from now on
     assert redis.hget(keys["state"], "first_start") is not None
 
-    # The structure is ready: the render becomes "tracing"; results stored, next batch claimed.
+    # The accel is ready: the render becomes "tracing"; results stored, next batch claimed.
     done, status, completed, claimed = _batch(script, spec, "w", [result(0), result(1)], 3, True)
     assert (done, status, completed, claimed) == (2, "tracing", False, [2, 3, 4])
     assert running(redis, keys) == {2, 3, 4}
@@ -61,7 +61,7 @@ def test_claims_lease_each_tile_and_stores_results_in_one_call(env):
     assert json.loads(tile[b"stats"]) == {"rays": {"eye": 1}}
     assert 0 < redis.ttl(f"{keys['tile']}1") <= 60
     assert float(redis.hget(keys["state"], "trace_s")) == pytest.approx(0.5)
-    # cache_hit is the structure's bookkeeping (worker.structures.OWNER_LUA), not a batch's.
+    # cache_hit is the accel's bookkeeping (worker.accels.OWNER_LUA), not a batch's.
     assert redis.hget(keys["state"], "cache_hit") is None
 
 

@@ -1,5 +1,5 @@
-"""Cancel during a structure build, against real Redis and a real ``adagrid
-worker``: the build stops (the structure is never stored, the build lock is
+"""Cancel during an accel build, against real Redis and a real ``adagrid
+worker``: the build stops (the accel is never stored, the build lock is
 released), the render stays cancelled, and the worker is free for the next
 render (issue 16, item 10)."""
 
@@ -19,7 +19,7 @@ from service.main import create_app
 from service.settings import Settings
 from tests.service.conftest import SCENE, wait_done
 from tests.worker.conftest import REDIS_URL, RUN_PREFIX, RUN_TAG, Workers, wait_for
-from worker.structures import render_gone
+from worker.accels import render_gone
 from worker.tasks import LIVE
 
 PREFIX = f"{RUN_PREFIX}cb:"
@@ -73,7 +73,7 @@ def test_cancel_stops_a_running_build_and_frees_the_worker(client, redis_db, wor
     # The worker sets "building" just before it builds (after parsing the scene).
     assert wait_for(lambda: client.get(f"/v1/renders/{rid}").json()["status"] == "building", 120.0), \
         client.get(f"/v1/renders/{rid}").json()
-    assert redis_db.exists(keys["structure_lock"]), "the worker should hold the build lock while it builds"
+    assert redis_db.exists(keys["accel_lock"]), "the worker should hold the build lock while it builds"
     resp = client.delete(f"/v1/renders/{rid}")
     assert resp.status_code in (200, 202), resp.text
 
@@ -86,8 +86,8 @@ def test_cancel_stops_a_running_build_and_frees_the_worker(client, redis_db, wor
     assert nxt["status"] == "done", nxt
 
     # Nothing stored for the cancelled build, its lock released, the render still cancelled, not failed.
-    assert not redis_db.exists(keys["structure"]), "a cancelled build stored its structure"
-    assert not redis_db.exists(keys["structure_lock"])
+    assert not redis_db.exists(keys["accel"]), "a cancelled build stored its accel"
+    assert not redis_db.exists(keys["accel_lock"])
     body = client.get(f"/v1/renders/{rid}").json()
     assert body["status"] == "cancelled" and not body.get("error"), body
     assert worker.alive("cb1")

@@ -10,14 +10,14 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from core.accel.structure import build_accel
+from core.accel.factory import build_accel
 from core.render.image import png_bytes
 from core.render.options import RenderOptions
 from core.render.tiles import render_image
 from core.scene.generators import sphereflake
 from core.scene.io import load_scene_bytes
 from core.scene.nff import write_nff
-from service.cache import structure_key
+from service.cache import accel_key
 from service.main import create_app
 from service.settings import Settings
 from tests.service.conftest import OTHER_SCENE, SCENE, wait_done
@@ -110,13 +110,13 @@ def test_concurrent_renders_of_a_new_scene_build_once(client):
     assert sorted(b["cache_hit"] for b in bodies) == [False, True, True]
 
 
-def test_corrupt_cached_structure_is_dropped_and_rebuilt(client, redis_db):
+def test_corrupt_cached_accel_is_dropped_and_rebuilt(client, redis_db):
     data = SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.55")
     sid = upload(client, data)
-    from core.accel.structure import accel_params
+    from core.accel.factory import accel_params
 
-    content_hash = load_scene_bytes(data, "scene.nff").content_hash()  # structures are keyed by it
-    key = f"{PREFIX}struct:{structure_key(content_hash, 'regular', accel_params('regular'))}"
+    content_hash = load_scene_bytes(data, "scene.nff").content_hash()  # accels are keyed by it
+    key = f"{PREFIX}struct:{accel_key(content_hash, 'regular', accel_params('regular'))}"
     redis_db.set(key, b"ADAGRID\x01\x00\x00\x00garbage")
     body = render(client, sid, {"accel": {"kind": "regular"}, "tile_size": 16})
     assert body["status"] == "done" and body["cache_hit"] is False, body

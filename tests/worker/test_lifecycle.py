@@ -122,7 +122,7 @@ def test_sigterm_during_a_build_stops_it_and_a_fresh_worker_finishes_the_render(
     for name in ("l1", "l2"):
         workers.procs[name].send_signal(signal.SIGTERM)
     assert wait_for(lambda: not workers.alive("l1") and not workers.alive("l2"), 60)
-    assert not redis.exists(keys["structure"]) and not redis.exists(keys["structure_lock"])
+    assert not redis.exists(keys["accel"]) and not redis.exists(keys["accel_lock"])
     assert client.get(f"/v1/renders/{rid}").json()["status"] == "building"  # waiting, not failed
 
     workers.start("l3")

@@ -15,10 +15,10 @@ from fastapi.testclient import TestClient
 from rq import Queue
 
 from service.main import create_app
-from service.metrics import BUILD_BUCKETS, TILE_BUCKETS, spec_block
+from service.metrics import TILE_BUCKETS, spec_block
 from service.settings import Settings
-from tests.service.conftest import SCENE, wait_done
-from tests.service.test_metrics import check_histogram, delta, expected, scrape, value, without_seconds
+from tests.service.conftest import SCENE, render, upload, wait_done
+from tests.service.test_metrics import check_first_render, delta, expected, scrape, value, without_seconds
 from tests.worker.conftest import REDIS_URL, RUN_PREFIX, RUN_TAG, wait_for
 from worker.tasks import _fail
 
@@ -58,46 +58,28 @@ def idle(redis_db):
         q.empty()  # the jobs no worker took, and their records (their ids carry no run tag)
 
 
-def _upload(c, data=SCENE) -> str:
-    resp = c.post("/v1/scenes?filename=scene.nff", content=data)
-    assert resp.status_code in (200, 201), resp.text
-    return resp.json()["scene_id"]
 
 
-def _render(c, sid, body=BODY) -> dict:
-    resp = c.post(f"/v1/scenes/{sid}/renders", json=body)
-    assert resp.status_code == 202, resp.text
-    out = wait_done(c, resp.json()["render_id"])
-    assert out["status"] == "done", out
-    return out
 
 
 def test_a_render_then_a_second_view_move_the_counters_by_exact_amounts(client, redis_db):
-    sid = _upload(client, SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.57"))  # a scene no other test builds
+    sid = upload(client, SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.57"))  # a scene no other test builds
     m0 = scrape(client)
     assert value(m0, "adagrid_workers_live") == 2  # the fresh workers, as /v1/health counts them
     assert value(m0, "adagrid_workers_live") == client.get("/v1/health").json()["workers"]["count"]
 
-    first = _render(client, sid)
+    first = render(client, sid, BODY)
     assert first["cache_hit"] is False
     m1 = scrape(client)
-    moved = delta(m1, m0)
-    assert without_seconds(moved) == expected({"submitted": 1, "done": 1}, tiles=first["tiles_total"],
-                                              rays=first["stats"]["rays"]["total"], builds=1, cache={"miss": 1})
-    assert moved[("adagrid_build_seconds_sum", ())] == pytest.approx(first["timings"]["build_s"])
-    assert moved[("adagrid_tile_seconds_sum", ())] == pytest.approx(first["timings"]["trace_s"])
-    check_histogram(m1, "adagrid_tile_seconds", TILE_BUCKETS)
-    check_histogram(m1, "adagrid_build_seconds", BUILD_BUCKETS)
-    assert value(m1, "adagrid_rays_per_second") == pytest.approx(
-        value(m1, "adagrid_rays_traced_total") / value(m1, "adagrid_tile_seconds_sum"))
+    check_first_render(m0, m1, first)
     # The hash the workers wrote is the one the spec named.
     store = client.app.state.store
     spec = json.loads(redis_db.get(store.render_keys(first["render_id"])["spec"]))
     assert spec["keys"]["metrics"] == store.metrics_key() == f"{PREFIX}metrics" and spec["metrics"] == spec_block()
     assert float(redis_db.hget(store.metrics_key(), "tiles")) == value(m1, "adagrid_tiles_traced_total")
 
-    # Another view of the same structure, from whichever worker: no build, one cache hit.
-    second = _render(client, sid, dict(BODY, camera={"width": 24, "height": 16}))
+    # Another view of the same accel, from whichever worker: no build, one cache hit.
+    second = render(client, sid, dict(BODY, camera={"width": 24, "height": 16}))
     assert second["cache_hit"] is True
     m2 = scrape(client)
     assert without_seconds(delta(m2, m1)) == expected({"submitted": 1, "done": 1}, tiles=second["tiles_total"],
@@ -107,7 +89,7 @@ def test_a_render_then_a_second_view_move_the_counters_by_exact_amounts(client, 
 
 def test_a_cancelled_render_counts_once_and_its_tiles_leave_the_queue_depth(idle):
     c = idle()
-    sid = _upload(c)
+    sid = upload(c)
     m0 = scrape(c)
     assert value(m0, "adagrid_workers_live") == 0
     resp = c.post(f"/v1/scenes/{sid}/renders", json=BODY)
@@ -122,7 +104,7 @@ def test_a_cancelled_render_counts_once_and_its_tiles_leave_the_queue_depth(idle
 
 def test_a_render_the_watchdog_fails_counts_once(idle):
     c = idle(no_worker_timeout_s=0.5)
-    sid = _upload(c)
+    sid = upload(c)
     m0 = scrape(c)
     resp = c.post(f"/v1/scenes/{sid}/renders", json=BODY)
     body = wait_done(c, resp.json()["render_id"], timeout=60)

@@ -48,9 +48,9 @@ class _NoRedis:
 def test_the_store_names_keys_with_the_protocol():
     store, keys = RedisStore(_NoRedis(), "p:", 60), RedisKeys("p:")
     assert keys.render("r")["state"] == "p:render:r" and keys.render("r")["tile"] == "p:render:r:tile:"
-    assert keys.structure("k")["structure_owners"] == "p:struct:k:owners"
-    assert set(keys.render("r")) | set(keys.structure("k")) == set(protocol.RenderKeys.__annotations__)
-    assert store.render_keys("r") == keys.render("r") and store.structure_keys("k") == keys.structure("k")
+    assert keys.accel("k")["accel_owners"] == "p:struct:k:owners"
+    assert set(keys.render("r")) | set(keys.accel("k")) == set(protocol.RenderKeys.__annotations__)
+    assert store.render_keys("r") == keys.render("r") and store.accel_keys("k") == keys.accel("k")
     assert (store.scene_key("s"), store.metrics_key(), store.batch_key("b")) == ("p:scene:s", "p:metrics", "p:batch:b")
 
 

@@ -1,8 +1,8 @@
-"""Tenants share built structures but learn nothing of each other's use of
+"""Tenants share built accels but learn nothing of each other's use of
 the cache (issue 16, item 5), in Redis mode with real ``adagrid worker``
-processes: the structure's owners and build seconds live beside it
+processes: the accel's owners and build seconds live beside it
 (``struct:{key}:owners``, ``struct:{key}:build_s``), and ``cache_hit`` is
-true only for an owner that has had the structure before."""
+true only for an owner that has had the accel before."""
 
 from __future__ import annotations
 
@@ -11,13 +11,13 @@ import threading
 import pytest
 from fastapi.testclient import TestClient
 
-from core.accel.structure import accel_params
+from core.accel.factory import accel_params
 from core.scene.io import load_scene_bytes
 from service.api.deps import get_owner
-from service.cache import structure_key
+from service.cache import accel_key
 from service.main import create_app
 from service.settings import Settings
-from tests.service.conftest import SCENE, wait_done
+from tests.service.conftest import SCENE, render, upload, wait_done
 from tests.worker.conftest import REDIS_URL, RUN_PREFIX
 
 K1, K2 = {"X-API-Key": "key-1"}, {"X-API-Key": "key-2"}
@@ -33,23 +33,13 @@ def client(workers):
         yield c
 
 
-def _upload(c, headers, data) -> str:
-    resp = c.post("/v1/scenes?filename=scene.nff", content=data, headers=headers)
-    assert resp.status_code in (200, 201), resp.text
-    return resp.json()["scene_id"]
 
 
-def _render(c, sid, headers) -> dict:
-    resp = c.post(f"/v1/scenes/{sid}/renders", json=BODY, headers=headers)
-    assert resp.status_code == 202, resp.text
-    body = wait_done(c, resp.json()["render_id"], headers=headers)
-    assert body["status"] == "done", body
-    return body
 
 
 def _keys(c, data: bytes) -> dict:
     content_hash = load_scene_bytes(data, "scene.nff").content_hash()
-    return c.app.state.store.structure_keys(structure_key(content_hash, "regular", accel_params("regular")))
+    return c.app.state.store.accel_keys(accel_key(content_hash, "regular", accel_params("regular")))
 
 
 def _owner(headers) -> str:
@@ -59,36 +49,36 @@ def _owner(headers) -> str:
 def test_a_second_tenant_is_told_of_its_own_first_build_not_of_the_first_tenants(client, redis_db):
     data = SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.58")  # a scene no other test builds
     keys = _keys(client, data)
-    sid = _upload(client, K1, data)
-    first = _render(client, sid, K1)
+    sid = upload(client, data, K1)
+    first = render(client, sid, BODY, K1)
     assert first["cache_hit"] is False and first["timings"]["build_s"] > 0
-    stored, ttl_ms = redis_db.get(keys["structure"]), redis_db.pttl(keys["structure"])
-    assert stored is not None and float(redis_db.get(keys["structure_build_s"])) == first["timings"]["build_s"]
-    assert redis_db.smembers(keys["structure_owners"]) == {_owner(K1).encode()}
-    assert 0 < redis_db.pttl(keys["structure_owners"]) <= ttl_ms  # it goes with the structure
+    stored, ttl_ms = redis_db.get(keys["accel"]), redis_db.pttl(keys["accel"])
+    assert stored is not None and float(redis_db.get(keys["accel_build_s"])) == first["timings"]["build_s"]
+    assert redis_db.smembers(keys["accel_owners"]) == {_owner(K1).encode()}
+    assert 0 < redis_db.pttl(keys["accel_owners"]) <= ttl_ms  # it goes with the accel
 
-    assert _upload(client, K2, data) == sid  # the same bytes: the same upload id, shared structure
-    k2_first = _render(client, sid, K2)
+    assert upload(client, data, K2) == sid  # the same bytes: the same upload id, shared accel
+    k2_first = render(client, sid, BODY, K2)
     # Served from k1's build, but told as k2's own build ...
     assert k2_first["cache_hit"] is False
     assert k2_first["timings"]["build_s"] == first["timings"]["build_s"]
     # ... and not rebuilt: the same bytes, a time to live still running down, both owners
     # kept (a build restarts the owners with its own).
-    assert redis_db.get(keys["structure"]) == stored and redis_db.pttl(keys["structure"]) < ttl_ms
-    assert redis_db.smembers(keys["structure_owners"]) == {_owner(K1).encode(), _owner(K2).encode()}
-    k2_second = _render(client, sid, K2)
+    assert redis_db.get(keys["accel"]) == stored and redis_db.pttl(keys["accel"]) < ttl_ms
+    assert redis_db.smembers(keys["accel_owners"]) == {_owner(K1).encode(), _owner(K2).encode()}
+    k2_second = render(client, sid, BODY, K2)
     assert k2_second["cache_hit"] is True and k2_second["timings"]["build_s"] == 0
 
     # k1 is unaffected: its first render still reads as the build, its next as a hit.
     again = client.get(f"/v1/renders/{first['render_id']}", headers=K1).json()
     assert again["cache_hit"] is False and again["timings"]["build_s"] == first["timings"]["build_s"]
-    k1_second = _render(client, sid, K1)
+    k1_second = render(client, sid, BODY, K1)
     assert k1_second["cache_hit"] is True and k1_second["timings"]["build_s"] == 0
-    assert redis_db.get(keys["structure"]) == stored
+    assert redis_db.get(keys["accel"]) == stored
 
 
-def test_concurrent_first_renders_look_the_same_whoever_built_the_structure(client, redis_db):
-    """Three renders at once of a structure new to the tenant, each on both
+def test_concurrent_first_renders_look_the_same_whoever_built_the_accel(client, redis_db):
+    """Three renders at once of an accel new to the tenant, each on both
     workers: one build and two hits, whether the tenant builds it or another
     tenant already had."""
     def three_at_once(sid, headers) -> list[dict]:
@@ -105,40 +95,40 @@ def test_concurrent_first_renders_look_the_same_whoever_built_the_structure(clie
 
     data = SCENE.replace(b"s 0 0 0.6 0.6", b"s 0 0 0.6 0.57")
     keys = _keys(client, data)
-    sid = _upload(client, K1, data)
+    sid = upload(client, data, K1)
     alone = three_at_once(sid, K1)  # k1 builds it
-    stored = redis_db.get(keys["structure"])
-    assert _upload(client, K2, data) == sid
+    stored = redis_db.get(keys["accel"])
+    assert upload(client, data, K2) == sid
     after = three_at_once(sid, K2)  # k2 finds it built
     for bodies in (alone, after):
         assert [b["status"] for b in bodies] == ["done"] * 3, bodies
         assert [b["cache_hit"] for b in bodies] == [False, True, True], bodies
         assert bodies[0]["timings"]["build_s"] > 0 and [b["timings"]["build_s"] for b in bodies[1:]] == [0, 0]
     assert after[0]["timings"]["build_s"] == alone[0]["timings"]["build_s"]
-    assert redis_db.get(keys["structure"]) == stored
-    assert redis_db.smembers(keys["structure_owners"]) == {_owner(K1).encode(), _owner(K2).encode()}
+    assert redis_db.get(keys["accel"]) == stored
+    assert redis_db.smembers(keys["accel_owners"]) == {_owner(K1).encode(), _owner(K2).encode()}
 
 
 def test_a_build_restarts_the_owners_and_an_expired_render_gets_no_state(redis_db):
-    from worker.structures import record_owner
+    from worker.accels import record_owner
 
     base = f"{PREFIX}unit:struct"
-    keys = {"structure": base, "structure_owners": f"{base}:owners", "structure_build_s": f"{base}:build_s",
+    keys = {"accel": base, "accel_owners": f"{base}:owners", "accel_build_s": f"{base}:build_s",
             "state": f"{PREFIX}unit:render"}
-    spec = {"keys": keys, "structure_ttl_s": 60}
+    spec = {"keys": keys, "accel_ttl_s": 60}
     redis_db.hset(keys["state"], "owner", "k1")
-    redis_db.sadd(keys["structure_owners"], "k0")  # had the structure before it was built again
+    redis_db.sadd(keys["accel_owners"], "k0")  # had the accel before it was built again
     pipe = redis_db.pipeline(transaction=True)
-    pipe.set(keys["structure"], b"bytes", ex=60)
+    pipe.set(keys["accel"], b"bytes", ex=60)
     record_owner(redis_db, spec, 1.25, client=pipe)
     pipe.execute()
-    assert redis_db.smembers(keys["structure_owners"]) == {b"k1"} and redis_db.get(keys["structure_build_s"]) == b"1.25"
+    assert redis_db.smembers(keys["accel_owners"]) == {b"k1"} and redis_db.get(keys["accel_build_s"]) == b"1.25"
     assert redis_db.hmget(keys["state"], "cache_hit", "build_s", "owner_new") == [b"0", b"1.25", None]
 
     other = f"{PREFIX}unit:render2"
     redis_db.hset(other, "owner", "k2")
     assert record_owner(redis_db, dict(spec, keys=dict(keys, state=other))) == 1  # new to k2: told as its build
-    assert redis_db.hmget(other, "cache_hit", "owner_new", "structure_build_s") == [b"1", b"1", b"1.25"]
+    assert redis_db.hmget(other, "cache_hit", "owner_new", "accel_build_s") == [b"1", b"1", b"1.25"]
     assert record_owner(redis_db, dict(spec, keys=dict(keys, state=other))) == 0
 
     gone = f"{PREFIX}unit:expired"

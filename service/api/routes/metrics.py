@@ -27,7 +27,7 @@ def _registry(request: Request):
     200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"},
     503: {"model": ErrorPublic, "description": "Redis mode: the service's Redis does not answer"}})
 def metrics(request: Request) -> Response:
-    """Renders by status, tiles traced and tile seconds, structure builds and
+    """Renders by status, tiles traced and tile seconds, accel builds and
     cache hits, build seconds, queue depth, live workers and rays per second.
     In Redis mode the counts are every worker's (one hash in Redis)."""
     return Response(generate_latest(_registry(request)), media_type=CONTENT_TYPE_LATEST)

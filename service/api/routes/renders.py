@@ -59,8 +59,7 @@ async def get_image(render_id: str, owner: OwnerDep, store: StoreDep, partial: b
 
 
 def _partial_png(store, render_id: str, state: dict) -> bytes:
-    from core.render.image import png_bytes
-    from core.render.tiles import stitch_tiles
+    from core import png_bytes, stitch_tiles
 
     image = stitch_tiles(state["width"], state["height"], store.partial_tiles(render_id))
     return png_bytes(np.ascontiguousarray(image))
