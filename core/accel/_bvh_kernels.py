@@ -5,7 +5,7 @@ The encoding they produce and read is core.accel.layout's (node_box,
 node_info, node_prims; depth-first, left child next, node 0 the root).  The
 facade is core.accel.bvh; the shared dispatch core.accel._traverse calls
 ``bvh_traverse`` for accels of kind KIND_BVH.  The box test and the successor
-function are core.accel._robust's, as for every structure.
+function are core.accel._robust's, as for every accel.
 """
 
 from __future__ import annotations

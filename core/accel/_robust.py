@@ -1,7 +1,7 @@
-"""Robust numerics, in one place: the error bounds every structure relies on,
+"""Robust numerics, in one place: the error bounds every accel relies on,
 the one ray-box test, the successor function, and the padding rule of boxes.
 
-Every structure (grids and BVH alike) uses these and nothing else, the way
+Every accel (grids and BVH alike) uses these and nothing else, the way
 pbrt-v4 keeps ``gamma(n)`` and one ``Bounds3::IntersectP`` (util/float.h,
 util/vecmath.h) for every aggregate.  A kernel bakes these constants in when
 it is compiled; this module imports core._jit, so core._jit.kernel_sources
@@ -86,7 +86,7 @@ T_MARGIN = 1e-10
 #: Relative pad of the grid's child-grid prefilter span box (rounding of
 #: o + t d, with t carrying up to T_MARGIN).
 SPAN_PAD = 1e-10
-#: Pad per unit of the extent a structure's voxel arithmetic spans.
+#: Pad per unit of the extent an accel's voxel arithmetic spans.
 EPS_EXTENT = 1e-9
 #: Pad per unit of the largest absolute coordinate (about 4500 ulps).
 EPS_COORD = 1e-12
@@ -96,7 +96,7 @@ EPS_FLOOR = 1e-30
 
 @njit(**JIT)
 def pad_of(extent, magnitude):
-    """The padding rule of every structure's boxes (float): ``extent`` is the
+    """The padding rule of every accel's boxes (float): ``extent`` is the
     span of the voxel arithmetic the box serves (a grid's largest edge; 0 for
     a BVH), ``magnitude`` the largest absolute coordinate (module doc)."""
     return max(EPS_EXTENT * extent + EPS_COORD * magnitude, EPS_FLOOR)
@@ -131,7 +131,7 @@ def _slab_axis(box, g, a, n, o, inv, t0, t1):
 
 @njit(**INLINE)
 def slab_planes(box, g, nx, ny, nz, ox, oy, oz, ix, iy, iz, tmin, tmax):
-    """The ray-box test of every structure: ray against box ``box[g]`` (lo
+    """The ray-box test of every accel: ray against box ``box[g]`` (lo
     xyz, hi xyz) within [tmin, tmax]: ``(hit, t_enter, t_exit)``, the interval
     widened by ``SLAB_WIDEN`` (module doc) and clipped to [tmin, tmax].
 

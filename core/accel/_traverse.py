@@ -1,15 +1,15 @@
-"""The traversal kernels every structure shares: nearest hit and any hit.
+"""The traversal kernels every accel shares: nearest hit and any hit.
 
 ``closest_hit`` / ``any_hit`` dispatch on ``acc.kind[0]``: KIND_GRID runs the
 grid-hierarchy traversal below (a regular grid is a hierarchy of one grid,
 adaptive grids are the full hierarchy); KIND_BVH runs core.accel._bvh_kernels;
 KIND_BRUTE loops over every primitive.  Each traversal is one kernel with a
 ``shadow`` flag for both queries.  The box test, the successor ``next_up`` and
-every rounding margin are core.accel._robust's, shared by all structures.
+every rounding margin are core.accel._robust's, shared by all accels.
 
 Ties: when two primitives are hit at exactly the same t, the smaller global
-index wins, in brute force and in every structure, so results are
-deterministic and identical across structures.
+index wins, in brute force and in every accel, so results are
+deterministic and identical across accels.
 
 Grid hierarchy traversal
 ------------------------
@@ -383,7 +383,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
 def closest_hit(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
     """Nearest hit in (tmin, tmax): (t float, prim int), (inf, -1) on a miss.
 
-    ``geom`` layout.Geometry, ``acc`` layout.Accel, ``scratch`` from
+    ``geom`` layout.Geometry, ``acc`` layout.AccelArrays, ``scratch`` from
     ``new_scratch`` (its mailbox sized for this geometry and accel)."""
     if acc.kind[0] == KIND_GRID:
         return grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, False)

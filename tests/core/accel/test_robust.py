@@ -3,7 +3,7 @@ arithmetic as the oracle) on far, thin and axis-parallel cases; the margins
 cover the error analysis they are documented with; next_up is the successor
 or the one after; the padding rule is one formula; the BVH's hoisted-planes
 form of the box test gives the grid's form bit for bit, and both the former
-formula; every structure uses this module, and the kernel cache is
+formula; every accel uses this module, and the kernel cache is
 invalidated by it."""
 
 from __future__ import annotations
@@ -239,7 +239,7 @@ def test_one_padding_rule_for_grids_and_the_bvh():
     assert _grid_build.pad_epsilon(box) == pad_of(7.0, 5.0)
 
 
-def test_every_structure_uses_this_module():
+def test_every_accel_uses_this_module():
     assert _traverse.slab is _robust.slab and _bvh_kernels.slab_planes is _robust.slab_planes
     assert _traverse.next_up is _robust.next_up and _bvh_kernels.next_up is _robust.next_up
     assert bvh.pad_of is _robust.pad_of and _grid_build.pad_of is _robust.pad_of
