@@ -270,6 +270,16 @@ class Stack:
             assert resp.status_code == 503 and set(resp.json()) == {"error", "detail"}, (resp.status_code, resp.text)
             time.sleep(0.1)
 
+    def redis_outage(self, render_id: str, fault: str) -> float:
+        """SIGKILL Redis while ``render_id`` traces, check the outage
+        (outage_health), start Redis again; the time of the kill."""
+        self.redis.kill()
+        killed = time.monotonic()
+        self.outage_health(render_id)
+        self.redis.start()
+        record(fault, "Redis answers again", time.monotonic() - killed)
+        return killed
+
     def upload(self, data: bytes, filename: str = "scene.nff") -> str:
         resp = self.http.post(f"{self.api.url}/v1/scenes", params={"filename": filename}, content=data)
         assert resp.status_code in (200, 201), resp.text

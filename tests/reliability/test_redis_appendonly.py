@@ -22,11 +22,7 @@ def test_a_redis_restart_with_appendonly_loses_no_render(stack, reference):
     for _ in rounds(1):
         rid = stack.submit(sid, BODY)
         stack.wait_progress(rid)
-        stack.redis.kill()
-        killed = time.monotonic()
-        stack.outage_health(rid)
-        stack.redis.start()
-        record(FAULT, "Redis answers again", time.monotonic() - killed)
+        killed = stack.redis_outage(rid, FAULT)
         stack.wait_health("ok", RECOVER_S, workers=stack.names)
         record(FAULT, "health ok, every worker listed", time.monotonic() - killed)
         final = stack.wait_final(rid, RECOVER_S)

@@ -24,11 +24,7 @@ def test_a_redis_restart_without_persistence_fails_the_lost_render_and_serves_th
         sid = stack.upload(DATA)
         rid = stack.submit(sid, BODY)
         stack.wait_progress(rid)
-        stack.redis.kill()
-        killed = time.monotonic()
-        stack.outage_health(rid)
-        stack.redis.start()
-        record(FAULT, "Redis answers again", time.monotonic() - killed)
+        killed = stack.redis_outage(rid, FAULT)
 
         lost = stack.wait_final(rid, RECOVER_S)  # from the API that accepted it; never a 404
         record(FAULT, "lost render reads failed", time.monotonic() - killed)

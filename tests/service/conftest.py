@@ -80,3 +80,22 @@ def render(client, scene_id: str, body=None, headers=None, *, done: bool = True,
     if done:
         assert out["status"] == "done", out
     return out
+
+
+#: Adaptive grids with a subvoxel grid in every voxel, three levels deep, over
+#: the 37k-triangle teapot of slow_build_nff: a build of several seconds (about
+#: 5 s on one idle core), cut by the builder's checks into steps of under a
+#: second (the build-cancel tests).
+SLOW_BUILD = {"kind": "adaptive", "params": {"max_objects": 0, "max_levels": 3, "density": 8}}
+
+
+def slow_build_nff() -> bytes:
+    """The scene SLOW_BUILD takes seconds on: a generated teapot of 37k triangles."""
+    import io
+
+    from core.scene.generators import teapot
+    from core.scene.nff import write_nff
+
+    buf = io.StringIO()
+    write_nff(teapot(24), buf)
+    return buf.getvalue().encode()

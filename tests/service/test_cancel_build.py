@@ -4,26 +4,19 @@ goes on and serves it (issue 16, item 10)."""
 
 from __future__ import annotations
 
-import io
 
 import pytest
 
 from core.accel.factory import resolve_params
-from core.scene.generators import teapot
-from core.scene.nff import write_nff
 from service.cache import accel_key
-from tests.service.conftest import SCENE, make_client, wait_done
+from tests.service.conftest import SCENE, SLOW_BUILD, make_client, slow_build_nff, wait_done
 from tests.worker.conftest import wait_for
 
-#: As tests/worker/test_cancel_build.py: a build of several seconds in steps of under one.
-SLOW = {"kind": "adaptive", "params": {"max_objects": 0, "max_levels": 3, "density": 8}}
 
 
 @pytest.fixture(scope="module")
 def slow_scene() -> bytes:
-    buf = io.StringIO()
-    write_nff(teapot(24), buf)
-    return buf.getvalue().encode()
+    return slow_build_nff()
 
 
 @pytest.fixture
@@ -41,10 +34,10 @@ def _two_slow_renders(client, slow_scene):
     second waits.  Returns (render ids, the accel's cache key)."""
     scene = client.post("/v1/scenes?filename=teapot.nff", content=slow_scene).json()
     sid = scene["scene_id"]
-    key = accel_key(scene["content_hash"], SLOW["kind"], resolve_params(SLOW["kind"], SLOW["params"]))
+    key = accel_key(scene["content_hash"], SLOW_BUILD["kind"], resolve_params(SLOW_BUILD["kind"], SLOW_BUILD["params"]))
     rids = []
     for width in (24, 32):
-        resp = client.post(f"/v1/scenes/{sid}/renders", json={"camera": {"width": width, "height": 24}, "accel": SLOW})
+        resp = client.post(f"/v1/scenes/{sid}/renders", json={"camera": {"width": width, "height": 24}, "accel": SLOW_BUILD})
         assert resp.status_code == 202, resp.text
         rids.append(resp.json()["render_id"])
     assert wait_for(lambda: all(_status(client, r) == "building" for r in rids), 120.0), [_status(client, r) for r in rids]

@@ -5,35 +5,25 @@ render (issue 16, item 10)."""
 
 from __future__ import annotations
 
-import io
 import json
-import time
 import uuid
 
 import pytest
 from fastapi.testclient import TestClient
 
-from core.scene.generators import teapot
-from core.scene.nff import write_nff
 from service.main import create_app
 from service.settings import Settings
-from tests.service.conftest import SCENE, wait_done
+from tests.service.conftest import SCENE, SLOW_BUILD, slow_build_nff, wait_done
 from tests.worker.conftest import REDIS_URL, RUN_PREFIX, RUN_TAG, Workers, wait_for
 from worker.accels import render_gone
 from worker.tasks import LIVE
 
 PREFIX = f"{RUN_PREFIX}cb:"
-#: Adaptive grids with a subvoxel grid in every voxel, three levels deep, over
-#: a 37k-triangle teapot: a build of several seconds (about 5 s on one idle
-#: core), cut by the builder's checks into steps of under a second.
-SLOW = {"kind": "adaptive", "params": {"max_objects": 0, "max_levels": 3, "density": 8}}
 
 
 @pytest.fixture(scope="module")
 def slow_scene() -> bytes:
-    buf = io.StringIO()
-    write_nff(teapot(24), buf)
-    return buf.getvalue().encode()
+    return slow_build_nff()
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +55,7 @@ def test_cancel_stops_a_running_build_and_frees_the_worker(client, redis_db, wor
     resp = client.post("/v1/scenes?filename=teapot.nff", content=slow_scene)
     assert resp.status_code in (200, 201), resp.text
     sid = resp.json()["scene_id"]
-    resp = client.post(f"/v1/scenes/{sid}/renders", json={"camera": {"width": 32, "height": 32}, "accel": SLOW})
+    resp = client.post(f"/v1/scenes/{sid}/renders", json={"camera": {"width": 32, "height": 32}, "accel": SLOW_BUILD})
     assert resp.status_code == 202, resp.text
     rid = resp.json()["render_id"]
     keys = _spec(client, rid)["keys"]

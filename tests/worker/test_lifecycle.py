@@ -106,14 +106,11 @@ def test_sigterm_during_a_build_stops_it_and_a_fresh_worker_finishes_the_render(
     """A warm shutdown must not wait for a long build: the builder stops,
     stores nothing and releases the lock; a worker started later builds and
     finishes the render, which never failed meanwhile."""
-    from core.scene.generators import teapot
-    from tests.worker.test_cancel_build import SLOW
+    from tests.service.conftest import SLOW_BUILD, slow_build_nff
 
     client, workers, redis = stack
-    buf = io.StringIO()
-    write_nff(teapot(24), buf)
-    sid = client.post("/v1/scenes?filename=pot.nff", content=buf.getvalue().encode()).json()["scene_id"]
-    rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": SLOW, "camera": {"width": 48, "height": 48},
+    sid = client.post("/v1/scenes?filename=pot.nff", content=slow_build_nff()).json()["scene_id"]
+    rid = client.post(f"/v1/scenes/{sid}/renders", json={"accel": SLOW_BUILD, "camera": {"width": 48, "height": 48},
                                                           "tile_size": 16}).json()["render_id"]
     assert wait_for(lambda: client.get(f"/v1/renders/{rid}").json()["status"] == "building", 120)
     import json
