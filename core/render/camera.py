@@ -92,7 +92,28 @@ def camera_frame(camera: Camera, sampling: str = "center") -> CameraFrame:
     step of ``sampling`` (see the module docstring).
 
     Raises AdagridError for an unusable camera (eye at the look-at point, up
-    parallel to the view direction, angle outside (0, 180), size < 1)."""
+    parallel to the view direction, angle outside (0, 180), size < 1).
+
+    Every tile of a render asks for the same frame, so each camera's frame
+    is computed once (a few numpy calls, ~0.15 ms that would hold the
+    interpreter lock per tile) and each caller gets its own copy.  The key
+    is the camera's repr, exact to the bit (-0.0 is not 0.0)."""
+    key = (repr(camera), sampling)
+    cf = _FRAMES.get(key)
+    if cf is None:
+        cf = _frame(camera, sampling)
+        if len(_FRAMES) >= MAX_FRAMES:
+            _FRAMES.clear()
+        _FRAMES[key] = cf
+    return CameraFrame(cf.frame.copy(), cf.width, cf.height)
+
+
+#: camera frames already computed, by (repr(camera), sampling); at most MAX_FRAMES.
+_FRAMES: dict[tuple[str, str], CameraFrame] = {}
+MAX_FRAMES = 256
+
+
+def _frame(camera: Camera, sampling: str) -> CameraFrame:
     w, h = int(camera.width), int(camera.height)
     if w < 1 or h < 1:
         raise AdagridError(f"camera: resolution {w}x{h} is empty; give a width and height of at least 1 pixel")
