@@ -189,7 +189,7 @@ class EmbeddedExecutor:
             self.metrics.render(Status.DONE)
 
     def _tile(self, rid, index, rect, scene, accel, camera, options) -> None:
-        from core import render_tile
+        from core import render_tile, to_8bit
 
         self._not_waiting(rid, 1)
         if rid in self._cancelled or self._closing.is_set():
@@ -207,5 +207,6 @@ class EmbeddedExecutor:
                 log.warning("render %s tile %d failed (attempt %d), retrying", rid, index, attempt, exc_info=True)
         seconds = time.perf_counter() - t0
         self.store.add_trace_time(rid, seconds)
-        self.store.put_tile(rid, index, rect, rgb, stats)
+        # To 8 bits here, on the tile's thread: the stitch, which runs alone, is left the PNG encode.
+        self.store.put_tile(rid, index, rect, to_8bit(rgb), stats)
         self.metrics.add(tile_fields([seconds], stats["rays"]["total"]))

@@ -199,7 +199,8 @@ class MemoryStore:
             return len(r["done"])
 
     def tiles(self, rid: str) -> dict[int, tuple]:
-        """index -> (rect, rgb float32 (h, w, 3), stats) of the finished tiles."""
+        """index -> (rect, rgb, stats) of the finished tiles: rgb uint8 (h, w, 3),
+        the tile's core.to_8bit (the executor converts it on the tile's thread)."""
         with self._lock:
             return dict(self._renders[rid]["tiles"])
 

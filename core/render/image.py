@@ -35,9 +35,14 @@ def to_8bit(rgb: np.ndarray) -> np.ndarray:
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
-    """The PNG file of a float (H, W, 3) linear RGB image."""
+    """The PNG file of a float (H, W, 3) linear RGB image, or of its uint8
+    ``to_8bit`` (which a caller may have made tile by tile: it is elementwise)."""
+    if rgb.dtype != np.uint8:
+        rgb = to_8bit(rgb)
+    elif rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB array, got shape {rgb.shape}")
     buf = io.BytesIO()
-    Image.fromarray(to_8bit(rgb), "RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    Image.fromarray(np.ascontiguousarray(rgb), "RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 

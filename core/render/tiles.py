@@ -12,6 +12,7 @@ its right / below, or by the last tile at the image's right / bottom edge.
 
 from __future__ import annotations
 
+import itertools
 import time
 from contextlib import contextmanager
 
@@ -105,14 +106,19 @@ def tile_rects(width: int, height: int, tile: int):
 
 def stitch_tiles(width: int, height: int, tiles, out: np.ndarray | None = None) -> np.ndarray:
     """Place ``tiles``, an iterable of ``(rect, rgb)`` -- rect (x0, y0, x1, y1),
-    rgb float32 (y1 - y0, x1 - x0, 3) -- into ``out``, or a new float32
-    (height, width, 3) image of zeros, and return it; pixels no tile covers
+    rgb float32 (y1 - y0, x1 - x0, 3), or uint8 (core.render.image.to_8bit) --
+    into ``out``, or a new (height, width, 3) image of zeros of the first
+    tile's dtype (float32 without tiles), and return it; pixels no tile covers
     keep their value.  The one place tiles become an image: sampled renders
     here, the service's executor and partial images, and the workers' stitch."""
-    image = np.zeros((height, width, 3), np.float32) if out is None else out
-    for (x0, y0, x1, y1), rgb in tiles:
-        image[y0:y1, x0:x1] = rgb
-    return image
+    tiles = iter(tiles)
+    first = next(tiles, None)
+    if out is None:
+        out = np.zeros((height, width, 3), np.float32 if first is None else first[1].dtype)
+    if first is not None:
+        for (x0, y0, x1, y1), rgb in itertools.chain((first,), tiles):
+            out[y0:y1, x0:x1] = rgb
+    return out
 
 
 @contextmanager
