@@ -11,7 +11,7 @@ whichever pool thread is free, so a slow tile never holds the others; one
 parallel region per tile instead measured 1.2x on 2 cores, as waking a
 second thread for every 64 x 64 tile cost about what the tile did.
 
-State lives in a ``MemoryStore`` and built accels in a
+State lives in a ``MemoryStore`` and built accels in an
 ``AccelCache``; both are lost when the process exits.
 """
 
@@ -107,7 +107,7 @@ class EmbeddedExecutor:
 
     # -- one render ------------------------------------------------------------
     def _scene(self, sid: str):
-        from core import load_scene_bytes, ACCEPTED
+        from core import ACCEPTED, load_scene_bytes
 
         scene = self._scenes.get(sid)
         if scene is None:
@@ -135,7 +135,7 @@ class EmbeddedExecutor:
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
-        from core import build_accel, png_bytes, RenderOptions, merge_stats, stitch_tiles
+        from core import RenderOptions, build_accel, merge_stats, png_bytes, stitch_tiles
 
         store = self.store
         scene = self._scene(sid)

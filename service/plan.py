@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from core import DEFAULT_KIND, resolve_params, AdagridError, LimitError, Camera
+from core import DEFAULT_KIND, AdagridError, Camera, LimitError, resolve_params
 from service.cache import accel_key
 from service.schemas import RenderCreate
 from service.settings import Settings
@@ -34,7 +34,7 @@ def plan_render(settings: Settings, content_hash: str, file_camera: dict | None,
     """``content_hash``: the scene's (core Scene.content_hash), which keys the
     accel; ``file_camera``: the upload's camera, the default view."""
     # The renderer's modules, loaded on the first render rather than at start-up.
-    from core import camera_frame, RenderOptions, tile_rects
+    from core import RenderOptions, camera_frame, tile_rects
 
     base = camera_fields(file_camera) if file_camera else asdict(Camera())
     given = body.camera.model_dump(exclude_none=True)

@@ -128,7 +128,7 @@ def _capped(request: Request, cap: int, too_big: HTTPException) -> Request:
 def load_scene(data: bytes, filename: str, max_prims: int, max_polygon_vertices: int = 4096):
     """Parse an upload with core's readers; LimitError past ``max_prims`` or
     ``max_polygon_vertices``."""
-    from core import load_scene_bytes, ReadLimits
+    from core import ReadLimits, load_scene_bytes
 
     limits = ReadLimits(max_prims=max_prims, max_bytes=max(1, len(data)), max_polygon_vertices=max_polygon_vertices)
     scene = load_scene_bytes(data, filename, limits=limits)

@@ -61,7 +61,7 @@ def _bare_tracer(path: Path, args):
     built once; the same view, options and accel as the service's render)."""
     from core import DEFAULT_KIND, build_accel
     from core.bench import seconds
-    from core import num_threads, render_tile, tile_rects, warm_up, load_scene
+    from core import load_scene, num_threads, render_tile, tile_rects, warm_up
 
     scene = load_scene(str(path))
     kind = args.accel or DEFAULT_KIND

@@ -169,7 +169,7 @@ class WorkerState:
         return spec
 
     def scene(self, redis, spec: dict):
-        from core import load_scene_bytes, ACCEPTED
+        from core import ACCEPTED, load_scene_bytes
 
         scene = self.scenes.get(spec["scene_id"])
         if scene is None:

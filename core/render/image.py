@@ -23,10 +23,15 @@ PNG_COMPRESS_LEVEL = 1
 
 def to_8bit(rgb: np.ndarray) -> np.ndarray:
     """uint8 (H, W, 3) of a float (H, W, 3) linear RGB image, clamped to [0, 1]
-    (in float64, in place on one working copy)."""
+    (in float64, in place on one working copy); a uint8 image is already
+    that and comes back as it is.  Elementwise, so tiles may be converted
+    one by one (the embedded executor does)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB array, got shape {rgb.shape}")
+    if rgb.dtype == np.uint8:
+        return np.ascontiguousarray(rgb)
     a = np.array(rgb, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"expected an (H, W, 3) RGB array, got shape {a.shape}")
     np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
     np.clip(a, 0.0, 1.0, out=a)
     a *= 255.0
@@ -36,13 +41,9 @@ def to_8bit(rgb: np.ndarray) -> np.ndarray:
 
 def png_bytes(rgb: np.ndarray) -> bytes:
     """The PNG file of a float (H, W, 3) linear RGB image, or of its uint8
-    ``to_8bit`` (which a caller may have made tile by tile: it is elementwise)."""
-    if rgb.dtype != np.uint8:
-        rgb = to_8bit(rgb)
-    elif rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"expected an (H, W, 3) RGB array, got shape {rgb.shape}")
+    ``to_8bit``."""
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb), "RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    Image.fromarray(to_8bit(rgb), "RGB").save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 

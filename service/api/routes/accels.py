@@ -12,7 +12,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, Query
 from pydantic import BaseModel, Field
 
-from core import BVH_DEPTH, MAX_BOXES, accel_boxes, MAX_BVH_DEPTH
+from core import BVH_DEPTH, MAX_BOXES, MAX_BVH_DEPTH, accel_boxes
 from service.api.deps import ExecutorDep, OwnerDep, StoreDep
 from service.api.routes.renders import _state
 from service.cache import accel_key
