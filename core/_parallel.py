@@ -50,10 +50,13 @@ def split(n: int, threads: int | None = None) -> tuple[int, int]:
     return chunk, max(1, min(threads, -(-n // chunk)))
 
 
-def schedule(n: int, width: int, *, serial_below: int = 0) -> tuple[int, np.ndarray]:
+def schedule(n: int, width: int, *, serial_below: int = 0, multiple: int = 1) -> tuple[int, np.ndarray]:
     """``(chunk, counts)`` for a batch of ``n`` items: ``split``'s chunk over
-    numba's current thread count (one thread when ``n < serial_below``), and
-    the zeroed int64 (workers, width) array of per-worker counts that the
-    kernels fill and the caller sums over axis 0."""
+    numba's current thread count (one thread when ``n < serial_below``),
+    rounded up to a ``multiple`` (the packet width of kernels that trace
+    packets of consecutive items, so the packets do not depend on the
+    schedule), and the zeroed int64 (workers, width) array of per-worker
+    counts that the kernels fill and the caller sums over axis 0."""
     chunk, workers = split(n, 1 if n < serial_below else None)
-    return chunk, np.zeros((workers, width), np.int64)
+    chunk = -(-chunk // multiple) * multiple
+    return chunk, np.zeros((max(0, min(workers, -(-n // chunk))), width), np.int64)

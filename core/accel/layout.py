@@ -50,6 +50,27 @@ nothing per ray):
 - ``istack``    int64 (STACK, 8) and ``fstack`` float64 (STACK, 8): traversal frames.
 - ``counters``  int64 (NSTATS,): the STAT_* counts below, summed over the
   chunk's queries.
+
+Packet (one per thread, from ``core.accel._packet.new_packet``): up to
+LANES rays, lane l in column l of each array, filled by the caller (``o``,
+``d``, ``tmin``, ``tmax``) and answered in ``t`` and ``prim``:
+
+- ``o``, ``d``     float64 (3, LANES): origins and directions, axis-major.
+- ``tmin``, ``tmax`` float64 (LANES,).
+- ``t``, ``prim``  float64 / int64 (LANES,) out: nearest (or any) hit, inf / -1 on a miss.
+- ``tt``          float64 (LANES,): the lanes' t of the last vectorised test.
+- ``inv``         float64 (3, LANES): 1 / d; ``hi`` float64 (LANES,): each
+  lane's inclusive test bound; ``wk`` int64 (3, LANES) and ``wf`` float64
+  (6, LANES): the lanes' watertight-test constants (core.accel._prims.woop_setup).
+- ``lane``        float64 (STACK, 2, LANES): per hierarchy depth, each lane's
+  interval in the grid (t in, t out).
+- ``span``        int64 (STACK, 4, LANES): per hierarchy depth, each lane's
+  voxel range in the current slice (u lo, u hi, v lo, v hi; lo > hi when
+  the lane is not in the slice).
+- ``stamp``, ``seen`` int64 (n_prims + G,): the packet that last met each
+  primitive / grid, and the mask of its lanes that have tested / tried it.
+- ``pid``         int64 (1,): the packet stamp counter.
+- ``frames``      int64 (STACK, 16): traversal frames.
 """
 
 from __future__ import annotations
@@ -74,11 +95,14 @@ STAT_STEPS = 3  #: voxels (or BVH nodes) visited: Havran's N_TS
 STAT_EMPTY = 4  #: empty voxels visited
 STAT_GRID_ENTRIES = 5  #: grids entered, root included: Havran's N_BIT
 STAT_QUERIES = 6  #: rays traced through the accel
-NSTATS = 8
+STAT_PACKETS = 7  #: packets traced (core.accel._packet); their lanes count as rays above
+STAT_PACKET_STEPS = 8  #: voxels visited by packets (each once per packet, whatever its lanes)
+NSTATS = 9
 STAT_NAMES = (
     "tests_triangle", "tests_sphere", "tests_cone", "traversal_steps",
-    "empty_steps", "grid_entries", "queries", "unused",
+    "empty_steps", "grid_entries", "queries", "packets", "packet_steps",
 )
+LANES = 64  #: rays per packet (core.accel._packet): the bits of an int64 lane mask
 
 
 class Geometry(NamedTuple):
@@ -103,6 +127,26 @@ class AccelArrays(NamedTuple):
     node_box: np.ndarray
     node_info: np.ndarray
     node_prims: np.ndarray
+
+
+class Packet(NamedTuple):
+    o: np.ndarray
+    d: np.ndarray
+    tmin: np.ndarray
+    tmax: np.ndarray
+    t: np.ndarray
+    prim: np.ndarray
+    tt: np.ndarray
+    inv: np.ndarray
+    hi: np.ndarray
+    wk: np.ndarray
+    wf: np.ndarray
+    lane: np.ndarray
+    span: np.ndarray
+    stamp: np.ndarray
+    seen: np.ndarray
+    pid: np.ndarray
+    frames: np.ndarray
 
 
 class Scratch(NamedTuple):

@@ -31,8 +31,9 @@ from numba import njit, prange
 
 from core._jit import INLINE, JIT, KERNEL, PJIT
 from core._parallel import schedule
+from core.accel._packet import coherent, new_packet, packet_hits
 from core.accel._traverse import any_hit, closest_hit, new_scratch
-from core.accel.layout import NSTATS, AccelArrays, geometry_of
+from core.accel.layout import LANES, NSTATS, AccelArrays, geometry_of
 from core.errors import AdagridError
 
 TINY = 2.0**-1022  #: smallest normal float64: rescaled direction components below it count as 0
@@ -73,64 +74,107 @@ def _scaled(dx, dy, dz, lo, hi):
     return dx, dy, dz, lo, hi, e
 
 
+@njit(**INLINE)
+def _load(pk, es, o, d, tmin, tmax, i, n):
+    """Rays i..i+n-1 into lanes 0..n-1 of ``pk``, rescaled (``_scaled``; the
+    exponents into ``es``)."""
+    for l in range(n):
+        r = i + l
+        dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
+        pk.o[0, l] = o[r, 0]
+        pk.o[1, l] = o[r, 1]
+        pk.o[2, l] = o[r, 2]
+        pk.d[0, l] = dx
+        pk.d[1, l] = dy
+        pk.d[2, l] = dz
+        pk.tmin[l] = lo
+        pk.tmax[l] = hi
+        es[l] = e
+
+
 @njit(**KERNEL)
-def _closest_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p):
-    """Nearest hits of rays i0..i1-1 with Scratch ``s`` (one chunk of
-    ``_closest_kernel``).  A plain function without reference counting, so
-    the traversal inlines into its loop and nothing is counted per ray."""
-    for i in range(i0, i1):
-        dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
-        t, p = closest_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
-        if p >= 0:
-            t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
-            if math.isinf(t):
-                p = -1  # beyond float64's range: past every finite tmax
-        out_t[i] = t
-        out_p[i] = p
+def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t, out_p):
+    """Nearest hits of rays i0..i1-1 with Scratch ``s`` and Packet ``pk`` (one
+    chunk of ``_closest_kernel``), LANES consecutive rays at a time: with
+    ``packets``, as one packet where they are coherent
+    (core.accel._packet.coherent), else ray by ray.  A plain function without reference counting, so the traversal
+    inlines into its loop and nothing is counted per ray."""
+    for i in range(i0, i1, LANES):
+        n = min(LANES, i1 - i)
+        _load(pk, es, o, d, tmin, tmax, i, n)
+        if packets and coherent(pk, n):
+            packet_hits(geom, acc, s, pk, n, False)
+        else:
+            for l in range(n):
+                pk.t[l], pk.prim[l] = closest_hit(geom, acc, s, pk.o[0, l], pk.o[1, l], pk.o[2, l],
+                                                  pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l])
+        for l in range(n):
+            t = pk.t[l]
+            p = pk.prim[l]
+            e = es[l]
+            if p >= 0:
+                t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
+                if math.isinf(t):
+                    p = -1  # beyond float64's range: past every finite tmax
+            out_t[i + l] = t
+            out_p[i + l] = p
 
 
 @njit(**JIT)
-def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out_t, out_p, counters_row):
-    """Worker w of ``workers`` (one Scratch): chunks w, w + workers, ... of
-    ``chunk`` rays (core._parallel), its STAT_* counts into counters_row."""
+def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out_t, out_p, counters_row):
+    """Worker w of ``workers`` (one Scratch and Packet): chunks w, w + workers,
+    ... of ``chunk`` rays (core._parallel; a multiple of LANES, so the packets
+    do not depend on the schedule), its STAT_* counts into counters_row."""
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
+    pk = new_packet(n_prims, n_grids)
+    es = np.zeros(LANES, np.int64)
     for c in range(w, (n + chunk - 1) // chunk, workers):
-        _closest_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out_t, out_p)
+        _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), packets, out_t, out_p)
     counters_row[:] = s.counters
 
 
 @njit(**PJIT)
-def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, worker_counters):
+def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out_t, out_p, worker_counters):
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out_t, out_p,
+        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out_t, out_p,
                         worker_counters[w])
 
 
 @njit(**KERNEL)
-def _any_rays(geom, acc, s, o, d, tmin, tmax, i0, i1, out):
+def _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out):
     """Any hits of rays i0..i1-1 (as ``_closest_rays``)."""
-    for i in range(i0, i1):
-        dx, dy, dz, lo, hi, e = _scaled(d[i, 0], d[i, 1], d[i, 2], tmin[i], tmax[i])
-        out[i] = any_hit(geom, acc, s, o[i, 0], o[i, 1], o[i, 2], dx, dy, dz, lo, hi)
+    for i in range(i0, i1, LANES):
+        n = min(LANES, i1 - i)
+        _load(pk, es, o, d, tmin, tmax, i, n)
+        if packets and coherent(pk, n):
+            packet_hits(geom, acc, s, pk, n, True)
+            for l in range(n):
+                out[i + l] = pk.prim[l] >= 0
+        else:
+            for l in range(n):
+                out[i + l] = any_hit(geom, acc, s, pk.o[0, l], pk.o[1, l], pk.o[2, l],
+                                     pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l])
 
 
 @njit(**JIT)
-def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out, counters_row):
+def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out, counters_row):
     """Any hits, scheduled as ``_closest_worker``."""
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
+    pk = new_packet(n_prims, n_grids)
+    es = np.zeros(LANES, np.int64)
     for c in range(w, (n + chunk - 1) // chunk, workers):
-        _any_rays(geom, acc, s, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), out)
+        _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), packets, out)
     counters_row[:] = s.counters
 
 
 @njit(**PJIT)
-def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, worker_counters):
+def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out, worker_counters):
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, w, workers, out, worker_counters[w])
+        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out, worker_counters[w])
 
 
 BAD_NONFINITE = 1
@@ -210,7 +254,7 @@ def _add_counters(counters, worker_counters):
         counters += worker_counters.sum(axis=0)
 
 
-def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None, packets=False):
     """Nearest hits as global primitive indices.
 
     ``origins``, ``directions`` float (n, 3) (directions need not be unit:
@@ -218,52 +262,60 @@ def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *,
     doc); ``tmin``, ``tmax`` numbers or (n,)
     arrays, a hit counts in the open interval (tmin, tmax).  Returns
     ``(t float64 (n,), prim int64 (n,))``, (inf, -1) on a miss.  ``counters``:
-    an optional int64 (NSTATS,) array the STAT_* counts are added to."""
+    an optional int64 (NSTATS,) array the STAT_* counts are added to.
+    ``packets``: trace each run of LANES consecutive rays (rays
+    [64 q, 64 q + 64)) as one packet where they are coherent
+    (core.accel._packet: give coherent rays in tile order, 8 x 8 blocks of
+    a camera's eye rays, say); the results are the same bit for bit, and the
+    counters add packet counts.  Off by default: on today's kernels it is
+    slower than ray by ray on most scenes (benchmarks/PAPER_TABLES.md)."""
     arrays = arrays_of(scene, accel)
     _check_counters(counters)
+    packets = bool(packets)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
     n = len(o)
     out_t = np.empty(n)
     out_p = np.empty(n, np.int64)
-    chunk, worker_counters = schedule(n, NSTATS)
+    chunk, worker_counters = schedule(n, NSTATS, multiple=LANES)
     if n:
         if len(worker_counters) == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
-            _closest_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, 0, 1,
+            _closest_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, 0, 1,
                             out_t, out_p, worker_counters[0])
         else:
-            _closest_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out_t, out_p,
+            _closest_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, out_t, out_p,
                             worker_counters)
     _add_counters(counters, worker_counters)
     return out_t, out_p
 
 
-def intersect(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def intersect(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None, packets=False):
     """Nearest hits: ``(t float64 (n,), source int64 (n,))`` with source the
     scene's source primitive (``scene.prim_source``) hit, (inf, -1) on a
     miss.  Arguments as ``intersect_prims``."""
-    t, p = intersect_prims(scene, accel, origins, directions, tmin, tmax, counters=counters)
+    t, p = intersect_prims(scene, accel, origins, directions, tmin, tmax, counters=counters, packets=packets)
     src = np.full(len(p), -1, np.int64)
     hit = p >= 0
     src[hit] = scene.prim_source[p[hit]]
     return t, src
 
 
-def occluded(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None):
+def occluded(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None, packets=False):
     """Shadow query: bool (n,), True where anything is hit in (tmin, tmax).
     Arguments as ``intersect_prims``."""
     arrays = arrays_of(scene, accel, "occluded")
     _check_counters(counters)
+    packets = bool(packets)
     o, d, lo, hi = _rays(origins, directions, tmin, tmax)
     geom = geometry_of(scene)
     n = len(o)
     out = np.zeros(n, np.bool_)
-    chunk, worker_counters = schedule(n, NSTATS)
+    chunk, worker_counters = schedule(n, NSTATS, multiple=LANES)
     if n:
         if len(worker_counters) == 1:
-            _any_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, 0, 1, out,
+            _any_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, 0, 1, out,
                         worker_counters[0])
         else:
-            _any_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out, worker_counters)
+            _any_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, out, worker_counters)
     _add_counters(counters, worker_counters)
     return out

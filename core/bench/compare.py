@@ -4,11 +4,12 @@ applies, measured in one run on the same rays of each scene.
 Per scene the rays are fixed once:
 
 - primary: the camera's eye rays through the pixel centres of a ``size`` x
-  ``size`` image, each origin moved to its ray's tmin (the hither plane) so
+  ``size`` image in 8 x 8 tiles (``tile_order``), each origin moved to its ray's tmin (the hither plane) so
   that every tracer, Embree included, traces from tnear 0;
 - shadow: from each primary hit point (found by an exact accel) towards
   each light, origin pushed ``SHADOW_EPS`` of the way along (no self hits),
-  tmax the rest of the way to the light.
+  tmax the rest of the way to the light; light by light, each in the
+  primary rays' order.
 
 Every accel (``COMPARATORS``; the tuned adaptive settings from a small
 sweep, ``sweep_tuned``) is built ``repeats`` times and traces the primary
@@ -51,42 +52,57 @@ SWEEP = tuple(
 )
 SHADOW_EPS = 1e-4  #: shadow ray origins start this fraction of the way to the light
 EXACT_SAMPLE = 1024  #: primary and shadow rays each that brute force checks per scene
+PACKET_BLOCK = 8  #: tile side of the primary rays' order: 8 x 8 = LANES rays, one packet
 
 
 def comparators(tuned: dict | None = None) -> tuple:
-    """(label, kind, params) of every accel in the table."""
+    """(label, kind, params, packets) of every accel in the table; rows with
+    ``packets`` trace the same rays as packets (core.accel._packet)."""
     return (
-        ("regular_cubic", "regular", {"resolution": "cubic"}),
-        ("regular_axis_1", "regular", {"resolution": "axis", "density": 1.0}),
-        ("regular_axis_8", "regular", {"resolution": "axis", "density": 8.0}),
-        ("adaptive", "adaptive", dict(PAPER)),
-        ("adaptive_tuned", "adaptive", dict(tuned or TUNED)),
-        ("bvh", "bvh", {}),
+        ("regular_cubic", "regular", {"resolution": "cubic"}, False),
+        ("regular_axis_1", "regular", {"resolution": "axis", "density": 1.0}, False),
+        ("regular_axis_8", "regular", {"resolution": "axis", "density": 8.0}, False),
+        ("regular_axis_1_packets", "regular", {"resolution": "axis", "density": 1.0}, True),
+        ("adaptive", "adaptive", dict(PAPER), False),
+        ("adaptive_tuned", "adaptive", dict(tuned or TUNED), False),
+        ("adaptive_tuned_packets", "adaptive", dict(tuned or TUNED), True),
+        ("bvh", "bvh", {}, False),
     )
 
 
 # -- rays ---------------------------------------------------------------------------
 
 
+def tile_order(width: int, height: int, block: int = PACKET_BLOCK) -> np.ndarray:
+    """The row-major pixels of a width x height image reordered into
+    ``block`` x ``block`` tiles, tiles row-major, pixels row-major in each:
+    the order that makes each run of LANES rays one packet."""
+    x, y = np.meshgrid(np.arange(width), np.arange(height))
+    return np.lexsort(((x % block).ravel(), (y % block).ravel(), (x // block).ravel(), (y // block).ravel()))
+
+
 def primary_rays(camera):
     """(origins, directions) float64 (n, 3) of the eye rays through the pixel
-    centres, origins moved to the hither plane (tmin 0 from there)."""
+    centres in tile order (``tile_order``), origins moved to the hither
+    plane (tmin 0 from there)."""
     o, d, tmin = eye_rays(camera, "center")
-    return np.ascontiguousarray(o + tmin[:, None] * d), np.ascontiguousarray(d)
+    order = tile_order(camera.width, camera.height)
+    return np.ascontiguousarray((o + tmin[:, None] * d)[order]), np.ascontiguousarray(d[order])
 
 
 def shadow_rays(scene, o, d, t):
     """(origins, directions, tmax) of the shadow rays from the finite hits
     ``o + t d`` to every light: directions are light - point (not unit),
-    origins pushed SHADOW_EPS along them, tmax = 1 - SHADOW_EPS."""
+    origins pushed SHADOW_EPS along them, tmax = 1 - SHADOW_EPS; light by
+    light, the points in their order (so runs of rays share a light)."""
     hit = np.isfinite(t)
     p = o[hit] + t[hit, None] * d[hit]
     lights = np.asarray(scene.lights, np.float64).reshape(-1, 6)[:, :3]
     if not len(p) or not len(lights):
         z = np.zeros((0, 3))
         return z, z.copy(), np.zeros(0)
-    dirs = (lights[None, :, :] - p[:, None, :]).reshape(-1, 3)
-    pts = np.repeat(p, len(lights), axis=0)
+    dirs = (lights[:, None, :] - p[None, :, :]).reshape(-1, 3)
+    pts = np.tile(p, (len(lights), 1))
     keep = np.any(dirs != 0.0, axis=1)
     dirs, pts = dirs[keep], pts[keep]
     so = np.ascontiguousarray(pts + SHADOW_EPS * dirs)
@@ -102,17 +118,17 @@ def _sample(n: int, k: int) -> np.ndarray:
 # -- one accel ---------------------------------------------------------------------
 
 
-def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference):
+def _prepare(scene, label, kind, params, packets, rays, repeats, render_camera, reference):
     """One accel's row without its trace timings, and the calls to time."""
     build_t, accel = timed(lambda: build_accel(scene, kind, **params), repeats)
     po, pd = rays["primary"]
     so, sd, stmax = rays["shadow"]
     counters = np.zeros(NSTATS, np.int64)
-    t, p = intersect_prims(scene, accel, po, pd, 0.0, np.inf, counters=counters)
-    occ = occluded(scene, accel, so, sd, 0.0, stmax)
+    t, p = intersect_prims(scene, accel, po, pd, 0.0, np.inf, counters=counters, packets=packets)
+    occ = occluded(scene, accel, so, sd, 0.0, stmax, packets=packets)
     n = max(len(po), 1)
     row = {
-        "label": label, "kind": kind, "params": dict(params),
+        "label": label, "kind": kind, "params": dict(params), "packets": bool(packets),
         "build_s": build_t,
         "memory_bytes": int(accel.nbytes),
         "primary_rays": int(len(po)),
@@ -122,10 +138,10 @@ def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference
         "hits": int((p >= 0).sum()),
     }
     calls = {
-        "primary": lambda: intersect_prims(scene, accel, po, pd),
-        "shadow": lambda: occluded(scene, accel, so, sd, 0.0, stmax),
+        "primary": lambda: intersect_prims(scene, accel, po, pd, packets=packets),
+        "shadow": lambda: occluded(scene, accel, so, sd, 0.0, stmax, packets=packets),
     }
-    if render_camera is not None:
+    if render_camera is not None and not packets:  # the renderer traces ray by ray
         _, stats = render_image(scene, accel, render_camera, RenderOptions())
         row.update(render_rays=int(stats["rays"]["total"]),
                    render_N_IT=float(stats["per_ray"]["N_IT"]), render_N_TS=float(stats["per_ray"]["N_TS"]))
@@ -141,7 +157,7 @@ def _prepare(scene, label, kind, params, rays, repeats, render_camera, reference
 
 
 def measure_accels(scene, comps, rays: dict, *, repeats: int, render_camera=None, reference=None) -> list:
-    """Figures of each accel of ``comps`` ((label, kind, params), ...) on
+    """Figures of each accel of ``comps`` ((label, kind, params, packets), ...) on
     one scene's ``rays`` (``scene_rays``), a row each: build_s (timing),
     memory_bytes, primary_mrays_s / shadow_mrays_s (rate dicts), tests and
     steps per primary ray, render_s (timing) with the render's N_IT / N_TS
@@ -152,8 +168,8 @@ def measure_accels(scene, comps, rays: dict, *, repeats: int, render_camera=None
     so a slow spell of a shared machine falls on every row alike, not on the
     accel it happened to meet (seen here: the same BVH at 2.8 and 4.8
     Mrays/s in two runs minutes apart, each run's spread within 2 %)."""
-    prepared = [_prepare(scene, label, kind, params, rays, repeats, render_camera, reference)
-                for label, kind, params in comps]
+    prepared = [_prepare(scene, label, kind, params, packets, rays, repeats, render_camera, reference)
+                for label, kind, params, packets in comps]
     runs = [{key: [] for key in calls} for _, calls in prepared]
     for _ in range(max(1, int(repeats))):
         for (_, calls), rec in zip(prepared, runs):
@@ -170,9 +186,9 @@ def measure_accels(scene, comps, rays: dict, *, repeats: int, render_camera=None
 
 
 def measure_accel(scene, label: str, kind: str, params: dict, rays: dict, *, repeats: int,
-                      render_camera=None, reference=None) -> dict:
+                      render_camera=None, reference=None, packets: bool = False) -> dict:
     """``measure_accels`` for one accel."""
-    return measure_accels(scene, [(label, kind, params)], rays, repeats=repeats,
+    return measure_accels(scene, [(label, kind, params, packets)], rays, repeats=repeats,
                               render_camera=render_camera, reference=reference)[0]
 
 

@@ -13,6 +13,7 @@ from core.accel._adaptive_grids import eq5_resolution
 from core.accel._grid_build import grid_resolution, no_shapes
 from core.accel.accel_stats import grid_parents, accel_stats
 from core.accel.adaptive import merge_boxes
+from core.accel.layout import NSTATS
 from core.accel.adaptive_invariants import InvariantError, check_accel
 from core.accel.query import intersect_prims
 from core.accel.factory import build_accel
@@ -396,7 +397,7 @@ def traced_tests(scene, o, d, by_density, big_item, **params):
     s = build_accel(scene, "adaptive", merge_by_density=by_density, big_item=big_item, **params)
     check_accel(s.arrays, scene)
     assert_exact(scene, s, o, d)
-    c = np.zeros(8, np.int64)
+    c = np.zeros(NSTATS, np.int64)
     intersect_prims(scene, s, o, d, counters=c)
     return int(c[:3].sum())
 
@@ -464,7 +465,7 @@ def test_start_hierarchy_changes_little():
     va, vb = total_cells(a.arrays), total_cells(b.arrays)
     assert 0.5 < va / vb < 2.0
     o, d = aimed_rays(plain, 3000, 14)
-    ca, cb = np.zeros(8, np.int64), np.zeros(8, np.int64)
+    ca, cb = np.zeros(NSTATS, np.int64), np.zeros(NSTATS, np.int64)
     intersect_prims(plain, a, o, d, counters=ca)
     intersect_prims(grouped, b, o, d, counters=cb)
     tests_a, tests_b = ca[:3].sum(), cb[:3].sum()

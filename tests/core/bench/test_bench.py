@@ -225,7 +225,7 @@ def test_trace_timings_interleave_the_accels(monkeypatch):
         return real(scene_, accel, *args, **kwargs)
 
     monkeypatch.setattr(compare, "intersect_prims", spy)
-    comps = [("regular", "regular", {}), ("bvh", "bvh", {})]
+    comps = [("regular", "regular", {}, False), ("bvh", "bvh", {}, False)]
     rows = compare.measure_accels(scene, comps, rays, repeats=3)
     assert order == ["regular", "bvh"] + ["regular", "bvh"] * 3  # one untimed pass each, then 3 rounds
     assert [r["label"] for r in rows] == ["regular", "bvh"]
@@ -243,7 +243,8 @@ def test_shadow_rays_reach_each_light():
     assert len(so) == np.isfinite(t).sum() * nl
     ends = so + tmax[:, None] * sd
     lights = np.asarray(scene.lights)[:, :3]
-    assert np.allclose(ends, np.tile(lights, (len(so) // nl, 1)))
+    # Light by light, the points in their order: runs of rays share a light.
+    assert np.allclose(ends, np.repeat(lights, len(so) // nl, axis=0))
 
 
 # -- scaling ----------------------------------------------------------------------------
@@ -330,16 +331,18 @@ def test_quick_bench_wiring_writes_schema_tables_and_plots(tmp_path, monkeypatch
     for t in doc["scenes"]:
         assert {"n_prims", "primary_rays", "shadow_rays", "rows", "embree"} <= set(t)
         for r in t["rows"]:
-            for key in ("build_s", "render_s"):
+            # Packet rows trace the same rays as packets; the renderer traces ray by ray, so they have no render.
+            rendered = () if r["packets"] else ("render_s", "render_N_IT", "render_N_TS")
+            for key in ("build_s",) + rendered[:1]:
                 assert r[key]["min"] <= r[key]["median"] <= r[key]["max"]
-            assert {"memory_bytes", "primary_mrays_s", "tests_per_ray", "steps_per_ray", "render_N_IT", "render_N_TS",
+            assert {"memory_bytes", "primary_mrays_s", "tests_per_ray", "steps_per_ray", *rendered,
                     "exact", "vs_regular", "vs_best_regular", "vs_embree"} <= set(r)
             assert r["exact"]["mismatches"] == 0
     assert "agreement" in doc["scenes"][0]["embree"] and doc["scenes"][1]["embree"]["skipped"].startswith("n/a")
     assert {p["family"] for p in doc["scaling"]["points"]} == {"teapot", "sphereflake"}
     assert len(doc["scaling"]["fits"]) == 6
     md = (tmp_path / "out" / "bench.md").read_text()
-    for label, _, _ in compare.comparators():
+    for label, *_ in compare.comparators():
         assert f"| {label} |" in md
     assert "## Targets" in md and "## Scaling" in md and "Fitted growth exponents" in md
     # parallel efficiency: one row per scene, 1 thread against all of numba's

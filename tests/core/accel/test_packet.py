@@ -1,0 +1,141 @@
+"""Packet traversal (core.accel._packet) against brute force: every lane's
+nearest hit and occlusion bit for bit, on coherent rays in tile order and on
+rays that are not coherent at all."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.accel import build_accel
+from core.accel.layout import LANES, NSTATS, STAT_PACKET_STEPS, STAT_PACKETS, STAT_QUERIES, STAT_TESTS_TRI
+from core.accel.query import intersect_prims, occluded
+from core.render.tiles import num_threads
+from tests.core.shared import random_rays, random_scene
+
+ACCELS = (
+    ("regular", {}),
+    ("adaptive", {}),
+    ("adaptive", {"max_levels": 3, "max_objects": 4}),
+    ("bvh", {}),
+)
+
+
+def block_rays(eye, at, n=48, fov=0.9, block=8):
+    """Eye rays of an n x n view from ``eye`` towards ``at``, in ``block`` x
+    ``block`` tiles (the order packets want)."""
+    eye = np.asarray(eye, float)
+    fwd = np.asarray(at, float) - eye
+    fwd /= np.linalg.norm(fwd)
+    up = np.array([0.0, 0.0, 1.0]) if abs(fwd[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    ii, jj = np.meshgrid(np.arange(n), np.arange(n))
+    order = np.lexsort(((ii % block).ravel(), (jj % block).ravel(), (ii // block).ravel(), (jj // block).ravel()))
+    s = (np.arange(n) - (n - 1) / 2) / n * fov
+    d = fwd[None] + s[ii.ravel()][:, None] * right[None] - s[jj.ravel()][:, None] * up[None]
+    d = np.ascontiguousarray(d[order])
+    return np.ascontiguousarray(np.broadcast_to(eye, d.shape)), d
+
+
+def scenes():
+    rng = np.random.default_rng(7)
+    yield "uniform", random_scene(rng, 600, 60, 30)
+    yield "clustered", random_scene(rng, 900, 40, 20, clusters=3)
+    yield "triangles", random_scene(np.random.default_rng(8), 1500, clusters=2, size=0.2)
+
+
+SCENES = dict(scenes())
+BRUTE = {name: build_accel(scene, "brute") for name, scene in SCENES.items()}
+
+
+def views(scene):
+    b = scene.bounds()
+    lo, hi = b[:3], b[3:]
+    c = (lo + hi) / 2
+    ext = float(np.max(hi - lo))
+    yield c + np.array([1.3, -1.1, 0.7]) * ext, c  # outside, looking in
+    yield c + np.array([-0.2, 0.1, 0.05]) * ext, c + np.array([0.3, 0.2, -0.1]) * ext  # inside the scene
+    yield c + np.array([0.0, 0.0, 1.5]) * ext, c  # straight down: x and y of d cross zero
+
+
+@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("kind,params", ACCELS)
+def test_packets_nearest_and_shadow_hits_equal_brute_force(name, kind, params):
+    scene = SCENES[name]
+    accel = build_accel(scene, kind, **params)
+    for eye, at in views(scene):
+        o, d = block_rays(eye, at)
+        tb, pb = intersect_prims(scene, BRUTE[name], o, d)
+        c = np.zeros(NSTATS, np.int64)
+        t, p = intersect_prims(scene, accel, o, d, counters=c, packets=True)
+        assert np.array_equal(p, pb) and np.array_equal(t, tb), f"{np.sum((p != pb) | (t != tb))} rays differ"
+        assert c[STAT_QUERIES] == len(o)
+        if kind != "bvh":
+            assert c[STAT_PACKETS] > 0 and c[STAT_PACKET_STEPS] > 0
+        # Shadow rays from the hits (moved off along the ray) to a light
+        # inside the scene's box, and the same rays reversed.
+        hit = pb >= 0
+        pts = o[hit] + (tb[hit] * (1 - 1e-7))[:, None] * d[hit]
+        light = at + np.array([0.1, 0.2, 0.3])
+        sd = light - pts
+        for so, sdir in ((pts, sd), (light + 0.0 * pts, -sd)):
+            want = occluded(scene, BRUTE[name], so, sdir, 1e-6, 1.0 - 1e-6)
+            got = occluded(scene, accel, so, sdir, 1e-6, 1.0 - 1e-6, packets=True)
+            assert np.array_equal(got, want)
+            assert 0 < want.sum() < len(want)  # the test has both kinds of answer
+
+
+@pytest.mark.parametrize("kind,params", ACCELS[:3])
+def test_axis_parallel_packets(kind, params):
+    """Parallel rays along -z (x, y components exactly 0.0 and -0.0), a
+    lattice of origins above the scene: every lane's slope is 0."""
+    scene = SCENES["clustered"]
+    b = scene.bounds()
+    lo, hi = b[:3], b[3:]
+    xs = np.linspace(lo[0], hi[0], 40)
+    ys = np.linspace(lo[1], hi[1], 40)
+    o = np.array([(x, y, hi[2] + 1.0) for y in ys for x in xs])
+    d = np.tile([0.0, -0.0, -1.0], (len(o), 1))
+    accel = build_accel(scene, kind, **params)
+    tb, pb = intersect_prims(scene, BRUTE["clustered"], o, d)
+    t, p = intersect_prims(scene, accel, o, d, packets=True)
+    assert np.array_equal(p, pb) and np.array_equal(t, tb)
+    assert (pb >= 0).any()
+
+
+def test_incoherent_rays_with_packets_equal_brute_force():
+    """Random rays (axis-parallel ones among them) asked for as packets: each
+    run of LANES rays that is not coherent goes ray by ray, and the answers
+    are brute force's."""
+    scene = SCENES["uniform"]
+    rng = np.random.default_rng(3)
+    b = scene.bounds()
+    lo, hi = b[:3], b[3:]
+    o, d = random_rays(rng, np.r_[lo, hi], 40 * LANES)
+    accel = build_accel(scene, "adaptive")
+    tb, pb = intersect_prims(scene, BRUTE["uniform"], o, d)
+    t, p = intersect_prims(scene, accel, o, d, packets=True)
+    assert np.array_equal(p, pb) and np.array_equal(t, tb)
+    tmax = np.where(np.isfinite(tb), tb * 0.5 + 1.0, 1e3)
+    assert np.array_equal(occluded(scene, accel, o, d, 0.0, tmax, packets=True),
+                          occluded(scene, BRUTE["uniform"], o, d, 0.0, tmax))
+
+
+def test_packet_counters_do_not_depend_on_threads():
+    """Packets are runs of LANES consecutive rays wherever the schedule cuts
+    the batch, so their counts are the same on 1 and 2 threads; the lanes'
+    tests add up to at least one per hit."""
+    scene = SCENES["clustered"]
+    accel = build_accel(scene, "adaptive")
+    o, d = block_rays(*next(views(scene)), n=64)
+    got = []
+    for threads in (1, 2):
+        c = np.zeros(NSTATS, np.int64)
+        with num_threads(min(threads, __import__("numba").config.NUMBA_NUM_THREADS)):
+            t, p = intersect_prims(scene, accel, o, d, counters=c, packets=True)
+        got.append(c)
+    assert np.array_equal(got[0], got[1])
+    assert got[0][STAT_PACKETS] == len(o) // LANES
+    assert got[0][STAT_TESTS_TRI] >= int(np.sum(p >= 0))
