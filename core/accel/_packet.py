@@ -30,9 +30,11 @@ relative, and its u and v extent by 4 SPAN_PAD of the magnitude of the terms
 of o + t d (the prefilter pad of the scalar traversal), so rounding can only
 add voxels, never drop one; an extra voxel costs tests, not exactness.
 
-Lanes in SIMD: the slice and voxel masks are one branch-free loop over all
-LANES lanes each (``_slice``, ``_cell_mask``: AVX2 ``ymm`` code); a
-triangle met by at least VEC_LANES lanes of a packet whose lanes share the
+Lanes in SIMD: a slice's lane extents are one branch-free loop over all
+LANES lanes (``_slice``: AVX2 ``ymm`` code, int32 voxel indices so that
+their conversion vectorises), which also leaves the mask of lanes in each
+voxel column and row of the slice, so a voxel's lanes are one AND
+(``_cell_mask``); a triangle met by at least VEC_LANES lanes of a packet whose lanes share the
 watertight test's axes is tested for every lane at once (``_tri_lanes``, the
 scalar test's float64 operations in the same order, so bit-identical t);
 fewer lanes are tested one by one.
@@ -116,7 +118,8 @@ def new_packet(n_prims, n_grids):
         np.zeros((3, LANES)), np.zeros((3, LANES)), np.zeros(LANES), np.full(LANES, INF),
         np.full(LANES, INF), np.full(LANES, -1, np.int64), np.zeros(LANES),
         np.zeros((3, LANES)), np.zeros(LANES), np.zeros((3, LANES), np.int64), np.zeros((6, LANES)),
-        np.full((STACK, 2, LANES), INF), np.zeros((STACK, 4, LANES), np.int64),
+        np.full((STACK, 2, LANES), INF), np.zeros((STACK, 4, LANES), np.int32),
+        np.zeros((STACK, LANES), np.int64), np.zeros((STACK, LANES), np.int64),
         np.full(n_prims + n_grids, -1, np.int64), np.zeros(n_prims + n_grids, np.int64),
         np.zeros(1, np.int64), np.zeros((STACK, 16), np.int64),
     )
@@ -176,11 +179,12 @@ def _index(f, r):
 
 @njit(**INLINE)
 def _slice(acc, pk, depth, g, j, k, u, v, s, live):
-    """The voxel ranges of the lanes of ``live`` in slice j of grid g (into
-    ``pk.span[depth]``: u lo, u hi, v lo, v hi; an empty range for the other
-    lanes): (lanes active in the slice, lanes finished in the grid, the
-    union's u range lo, hi and v range lo, hi).  One branch-free loop over
-    every lane, so LLVM vectorises it."""
+    """The voxel ranges of the lanes of ``live`` in slice j of grid g, into
+    ``pk.span[depth]`` (u lo, u hi, v lo, v hi), and, when the union spans
+    at most LANES voxels a side, the masks of the lanes in each of its
+    columns and rows (``pk.umask`` / ``pk.vmask[depth]``, from the union's
+    lo), so a voxel's lanes are one AND: (lanes active in the slice, lanes
+    finished in the grid, the union's u range lo, hi and v range lo, hi)."""
     box = acc.grid_box
     cs = acc.grid_cell
     rk = acc.grid_res[g, k]
@@ -206,10 +210,8 @@ def _slice(acc, pk, depth, g, j, k, u, v, s, live):
     tb_ = pk.t
     act = 0
     fin = 0
-    iu0 = ru
-    iu1 = -1
-    iv0 = rv
-    iv1 = -1
+    # One branch-free loop over every lane (LLVM vectorises it; the voxel
+    # indices are int32 so that their conversion vectorises on AVX2 too).
     for l in range(LANES):
         ta = (a - ok_[l]) * ik_[l]
         tb = (b - ok_[l]) * ik_[l]
@@ -220,7 +222,7 @@ def _slice(acc, pk, depth, g, j, k, u, v, s, live):
         t0 = max(ta, gin[l])
         t1 = min(tb, cap)
         on = (live >> l) & 1 != 0
-        inside = on and (not finished) and t0 <= t1 + T_MARGIN * abs(t1)
+        inside = on & (~finished) & (t0 <= t1 + T_MARGIN * abs(t1))
         t0 -= T_MARGIN * abs(t0)
         t1 += T_MARGIN * abs(t1)
         tr = max(abs(t0), abs(t1))
@@ -230,35 +232,59 @@ def _slice(acc, pk, depth, g, j, k, u, v, s, live):
         pv = PAD * (abs(ov_[l]) + tr * abs(dv_[l]))
         v0 = ov_[l] + t0 * dv_[l]
         v1 = ov_[l] + t1 * dv_[l]
-        a0 = min(max((min(u0, u1) - pu - lo_u) * ics_u, 0.0), fu)
-        a1 = min(max((max(u0, u1) + pu - lo_u) * ics_u, 0.0), fu)
-        b0 = min(max((min(v0, v1) - pv - lo_v) * ics_v, 0.0), fv)
-        b1 = min(max((max(v0, v1) + pv - lo_v) * ics_v, 0.0), fv)
-        x0 = int(a0) if inside else ru
-        x1 = int(a1) if inside else -1
-        y0 = int(b0) if inside else rv
-        y1 = int(b1) if inside else -1
-        span[0, l] = x0
-        span[1, l] = x1
-        span[2, l] = y0
-        span[3, l] = y1
-        iu0 = min(iu0, x0)
-        iu1 = max(iu1, x1)
-        iv0 = min(iv0, y0)
-        iv1 = max(iv1, y1)
+        x0 = np.int32(min(max((min(u0, u1) - pu - lo_u) * ics_u, 0.0), fu))
+        x1 = np.int32(min(max((max(u0, u1) + pu - lo_u) * ics_u, 0.0), fu))
+        y0 = np.int32(min(max((min(v0, v1) - pv - lo_v) * ics_v, 0.0), fv))
+        y1 = np.int32(min(max((max(v0, v1) + pv - lo_v) * ics_v, 0.0), fv))
+        span[0, l] = x0 if inside else ru
+        span[1, l] = x1 if inside else -1
+        span[2, l] = y0 if inside else rv
+        span[3, l] = y1 if inside else -1
         act |= np.int64(inside) << l
-        fin |= np.int64(on and finished) << l
+        fin |= np.int64(on & finished) << l
+    iu0 = ru
+    iu1 = -1
+    iv0 = rv
+    iv1 = -1
+    for l in range(LANES):
+        iu0 = min(iu0, span[0, l])
+        iu1 = max(iu1, span[1, l])
+        iv0 = min(iv0, span[2, l])
+        iv1 = max(iv1, span[3, l])
+    if act != 0 and iu1 - iu0 < LANES and iv1 - iv0 < LANES:
+        um = pk.umask[depth]
+        vm = pk.vmask[depth]
+        for x in range(iu1 - iu0 + 1):
+            um[x] = 0
+        for y in range(iv1 - iv0 + 1):
+            vm[y] = 0
+        m = act
+        while m != 0:
+            l = _ctz(m)
+            m &= m - 1
+            bit = _bit(l)
+            for x in range(span[0, l] - iu0, span[1, l] - iu0 + 1):
+                um[x] |= bit
+            for y in range(span[2, l] - iv0, span[3, l] - iv0 + 1):
+                vm[y] |= bit
     return act, fin, iu0, iu1, iv0, iv1
 
 
 @njit(**INLINE)
-def _cell_mask(pk, depth, iu, iv):
-    """The lanes whose voxel ranges in the slice (``pk.span[depth]``) hold
-    voxel (iu, iv): one branch-free loop over every lane."""
+def _cell_mask(pk, depth, iu, iv, iu0, iu1, iv0, iv1, act):
+    """The lanes of ``act`` whose voxel ranges in the slice hold voxel (iu,
+    iv): one AND of its column's and row's masks (``_slice``), or, for a
+    union wider than LANES voxels, a loop over the lanes."""
+    if iu1 - iu0 < LANES and iv1 - iv0 < LANES:
+        return pk.umask[depth, iu - iu0] & pk.vmask[depth, iv - iv0] & act
     span = pk.span[depth]
     c = 0
-    for l in range(LANES):
-        c |= np.int64(span[0, l] <= iu and iu <= span[1, l] and span[2, l] <= iv and iv <= span[3, l]) << l
+    m = act
+    while m != 0:
+        l = _ctz(m)
+        m &= m - 1
+        if span[0, l] <= iu and iu <= span[1, l] and span[2, l] <= iv and iv <= span[3, l]:
+            c |= _bit(l)
     return c
 
 
@@ -529,7 +555,7 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
                 j += s
                 new_slice = True
                 continue
-            cmask = _cell_mask(pk, depth, iu, iv) & ~done
+            cmask = _cell_mask(pk, depth, iu, iv, iu0, iu1, iv0, iv1, act & ~done)
             cell = acc.grid_cell0[g] + j * stride_k + iu * stride_u + iv * stride_v
             iu += 1
             if iu > iu1:

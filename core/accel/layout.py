@@ -64,9 +64,11 @@ LANES rays, lane l in column l of each array, filled by the caller (``o``,
   (6, LANES): the lanes' watertight-test constants (core.accel._prims.woop_setup).
 - ``lane``        float64 (STACK, 2, LANES): per hierarchy depth, each lane's
   interval in the grid (t in, t out).
-- ``span``        int64 (STACK, 4, LANES): per hierarchy depth, each lane's
+- ``span``        int32 (STACK, 4, LANES): per hierarchy depth, each lane's
   voxel range in the current slice (u lo, u hi, v lo, v hi; lo > hi when
   the lane is not in the slice).
+- ``umask``, ``vmask`` int64 (STACK, LANES): per depth, the lanes in each
+  voxel column and row of the current slice (from its first voxel).
 - ``stamp``, ``seen`` int64 (n_prims + G,): the packet that last met each
   primitive / grid, and the mask of its lanes that have tested / tried it.
 - ``pid``         int64 (1,): the packet stamp counter.
@@ -143,6 +145,8 @@ class Packet(NamedTuple):
     wf: np.ndarray
     lane: np.ndarray
     span: np.ndarray
+    umask: np.ndarray
+    vmask: np.ndarray
     stamp: np.ndarray
     seen: np.ndarray
     pid: np.ndarray
