@@ -57,6 +57,7 @@ _EXPORTS = {
     "warm_up": "core.render.tiles",
     "merge_stats": "core.render.stats",
     "png_bytes": "core.render.image",
+    "PngWriter": "core.render.image",
     "to_8bit": "core.render.image",
     "animation_bytes": "core.render.image",
     # errors

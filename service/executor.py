@@ -135,7 +135,7 @@ class EmbeddedExecutor:
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
-        from core import RenderOptions, build_accel, merge_stats, png_bytes, stitch_tiles
+        from core import PngWriter, RenderOptions, build_accel, merge_stats, stitch_tiles
 
         store = self.store
         scene = self._scene(sid)
@@ -158,42 +158,58 @@ class EmbeddedExecutor:
         if not store.transition(rid, Status.TRACING, (Status.QUEUED, Status.BUILDING)):
             return
 
-        # Tiles: fanned out, progress counted as each finishes.
+        # Tiles: fanned out, progress counted as each finishes.  The PNG is
+        # encoded here row of tiles by row of tiles as each row completes
+        # (tile_rects is row-major), so the encode overlaps the tracing.
         camera = camera_from_dict(plan.camera)
         options = RenderOptions.from_dict(plan.options)
+        width, height = plan.camera["width"], plan.camera["height"]
+        bands: list[list[int]] = []
+        for i, rect in enumerate(plan.rects):
+            if not bands or plan.rects[bands[-1][0]][1] != rect[1]:
+                bands.append([])
+            bands[-1].append(i)
+        writer = PngWriter(width, height)
         store.update_render(rid, first_start=time.time())
-        futures = [
-            self._tiles.submit(self._tile, rid, i, rect, scene, accel, camera, options)
+        futures = {
+            self._tiles.submit(self._tile, rid, i, rect, scene, accel, camera, options): i
             for i, rect in enumerate(plan.rects)
-        ]
+        }
+        done: set[int] = set()
         for f in as_completed(futures):
-            f.result()
+            if f.result():
+                done.add(futures[f])
+            while bands and all(i in done for i in bands[0]):
+                tiles = store.tiles(rid)
+                y0, y1 = plan.rects[bands[0][0]][1], plan.rects[bands[0][0]][3]
+                writer.add(stitch_tiles(width, y1 - y0, [((x0, 0, x1, y1 - y0), tiles[i][1])
+                                                         for i in bands.pop(0) for x0, _, x1, _ in [plan.rects[i]]]))
         if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, Status.STITCHING, (Status.TRACING,)):
             return
 
-        # Stitch: the tiles in index order, statistics summed in the same order.
+        # Stitch: what is left of the PNG, the statistics summed in index order.
         t0 = time.perf_counter()
         tiles = store.tiles(rid)
         missing = [i for i in range(len(plan.rects)) if i not in tiles]
-        if missing:
+        if missing or bands:
             raise RuntimeError(f"tiles {missing[:8]} have no result")
-        image = stitch_tiles(plan.camera["width"], plan.camera["height"], [tiles[i][:2] for i in sorted(tiles)])
         stats = None
         for i in sorted(tiles):
             stats = tiles[i][2] if stats is None else merge_stats(stats, tiles[i][2])
-        store.put_png(rid, png_bytes(image))
+        store.put_png(rid, writer.data())
         store.drop_tiles(rid)
         store.update_render(rid, stats=stats, workers={"embedded": len(tiles)}, stitch_s=time.perf_counter() - t0)
         if store.transition(rid, Status.DONE, (Status.STITCHING,)):
             store.update_render(rid, finished=time.time())
             self.metrics.render(Status.DONE)
 
-    def _tile(self, rid, index, rect, scene, accel, camera, options) -> None:
+    def _tile(self, rid, index, rect, scene, accel, camera, options) -> bool:
+        """Trace one tile into the store; False when the render no longer wants it."""
         from core import render_tile, to_8bit
 
         self._not_waiting(rid, 1)
         if rid in self._cancelled or self._closing.is_set():
-            return
+            return False
         for attempt in range(1, self.settings.max_attempts + 1):
             try:
                 t0 = time.perf_counter()
@@ -210,3 +226,4 @@ class EmbeddedExecutor:
         # To 8 bits here, on the tile's thread: the stitch, which runs alone, is left the PNG encode.
         self.store.put_tile(rid, index, rect, to_8bit(rgb), stats)
         self.metrics.add(tile_fields([seconds], stats["rays"]["total"]))
+        return True

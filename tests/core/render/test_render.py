@@ -474,3 +474,29 @@ def test_offset_coord_moves_by_2_20_ulps_of_the_larger_term():
         n = (-1.0) ** i * rng.uniform(0.0, 1.0)
         terms = 0.0 if i % 3 else abs(p) * 2.0 ** rng.integers(0, 40)
         assert offset_coord(p, n, terms) == want(p, n, terms), (p, n, terms)
+
+
+def test_png_writer_any_banding_gives_png_bytes_and_decodes_to_to_8bit():
+    """PngWriter's bands (the embedded executor's rows of tiles) give the
+    same file as png_bytes in one band, and it decodes to to_8bit."""
+    import io
+
+    from PIL import Image
+
+    from core.render.image import PngWriter, png_bytes, to_8bit
+
+    rng = np.random.default_rng(5)
+    img = (rng.random((53, 31, 3)) * 1.4 - 0.2).astype(np.float32)  # values outside [0, 1] too
+    whole = png_bytes(img)
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(whole)).convert("RGB")), to_8bit(img))
+    for band in (1, 7, 53):
+        w = PngWriter(31, 53)
+        for y in range(0, 53, band):
+            w.add(img[y:y + band])
+        assert w.data() == whole
+    w = PngWriter(31, 53)
+    w.add(img[:10])
+    with pytest.raises(ValueError):
+        w.data()  # rows missing
+    with pytest.raises(ValueError):
+        w.add(img[:50])  # more rows than the image has
