@@ -41,9 +41,10 @@ fewer lanes are tested one by one.
 
 Where it stands (benchmarks/PAPER_TABLES.md, "Packets"): exact on every
 lane, faster than ray by ray on a coarse regular grid (per-axis, density 1:
-1.2x on tetra and gears at 512x512) but slower on adaptive grids (0.7-0.9x),
-whose leaf voxels are finer than an 8 x 8 packet: a voxel holds ~12 of its
-64 lanes, so the per-voxel lane loops cost more than the scalar DDA's step.
+1.1-1.2x on the SPD teapot, tetra and gears at 512x512) but not on adaptive
+grids (0.92-0.97x), whose leaf voxels are finer than an 8 x 8 packet: a
+voxel holds ~12 of its 64 lanes, and the slices' lane loops cost about what
+the scalar DDA's steps do.
 So ``core.intersect`` / ``occluded`` take ``packets=True`` only when asked,
 and the renderer traces ray by ray.
 

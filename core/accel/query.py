@@ -268,7 +268,7 @@ def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *,
     (core.accel._packet: give coherent rays in tile order, 8 x 8 blocks of
     a camera's eye rays, say); the results are the same bit for bit, and the
     counters add packet counts.  Off by default: on today's kernels it is
-    slower than ray by ray on most scenes (benchmarks/PAPER_TABLES.md)."""
+    no faster than ray by ray on adaptive grids (benchmarks/PAPER_TABLES.md)."""
     arrays = arrays_of(scene, accel)
     _check_counters(counters)
     packets = bool(packets)
