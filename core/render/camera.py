@@ -165,9 +165,7 @@ def lattice(width: int, height: int, x0: int, y0: int, x1: int, y1: int, samplin
         ys = np.arange(y0, y1 + 1, dtype=np.float64) - height / 2.0
     else:
         raise AdagridError(f"unknown sampling {sampling!r}: choose one of {', '.join(SAMPLINGS)}")
-    li = np.ascontiguousarray(np.broadcast_to(xs[None, :], (len(ys), len(xs))).reshape(-1))
-    lj = np.ascontiguousarray(np.broadcast_to(ys[:, None], (len(ys), len(xs))).reshape(-1))
-    return li, lj, len(xs), len(ys)
+    return np.tile(xs, len(ys)), np.repeat(ys, len(xs)), len(xs), len(ys)
 
 
 def eye_rays(camera: Camera, sampling: str = "center", tile: tuple[int, int, int, int] | None = None):

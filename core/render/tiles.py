@@ -73,16 +73,13 @@ def _trace_rect(scene, accel, cf, options: RenderOptions, x0: int, y0: int, x1: 
     bottom edge are owned by the next rectangle unless it ends the image."""
     li, lj, nx, ny = lattice(cf.width, cf.height, x0, y0, x1, y1, options.sampling)
 
+    owned = np.ones((ny, nx), np.uint8)
     if options.sampling == "corners":
-        own_x = np.ones(nx, np.uint8)
-        own_y = np.ones(ny, np.uint8)
         if x1 < cf.width:
-            own_x[-1] = 0
+            owned[:, -1] = 0
         if y1 < cf.height:
-            own_y[-1] = 0
-        owned = np.ascontiguousarray((own_y[:, None] & own_x[None, :]).reshape(-1))
-    else:
-        owned = np.ones(nx * ny, np.uint8)
+            owned[-1, :] = 0
+    owned = owned.reshape(-1)
 
     tracer = Tracer(scene, accel, cf, options)
     rgb = tracer.colours(li, lj, owned)

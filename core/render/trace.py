@@ -78,7 +78,7 @@ class Tracer:
         trace_points(self.geom, self.acc, mats, prim_mat, lights, bg, self.cf.frame,
                      np.ascontiguousarray(li), np.ascontiguousarray(lj), np.ascontiguousarray(owned),
                      self.options.max_depth, self.options.ambient, chunk, rgb, counts)
-        self.counts += counts.sum(axis=0)
+        self.counts += counts[0] if len(counts) == 1 else counts.sum(axis=0)
         return rgb
 
     def sources(self, li, lj, owned):
