@@ -56,6 +56,7 @@ _EXPORTS = {
     "num_threads": "core.render.tiles",
     "warm_up": "core.render.tiles",
     "merge_stats": "core.render.stats",
+    "empty_stats": "core.render.stats",
     "png_bytes": "core.render.image",
     "PngWriter": "core.render.image",
     "to_8bit": "core.render.image",

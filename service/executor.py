@@ -6,10 +6,13 @@ numba thread of its pool thread, so that many cores trace and never more.  A
 one-thread trace runs the kernels' serial worker without entering numba's
 threading layer (core.render._kernels.trace_points), so the tiles may run
 concurrently under any layer (the default ``workqueue`` aborts on concurrent
-parallel launches), and the kernels release the GIL.  Tiles are handed to
-whichever pool thread is free, so a slow tile never holds the others; one
-parallel region per tile instead measured 1.2x on 2 cores, as waking a
-second thread for every 64 x 64 tile cost about what the tile did.
+parallel launches), and the kernels release the GIL.  Work units (runs of
+tiles of one tile row, ``work_units``, about UNITS_PER_THREAD per thread)
+are handed to whichever pool thread is free, so a slow one never holds the
+others; one parallel region per tile instead measured 1.2x on 2 cores, as
+waking a second thread for every 64 x 64 tile cost about what the tile did.
+The coordinator encodes the PNG row of tiles by row of tiles as they
+complete (core.PngWriter), so the encode overlaps the tracing.
 
 State lives in a ``MemoryStore`` and built accels in an
 ``AccelCache``; both are lost when the process exits.
@@ -34,6 +37,27 @@ from worker.protocol import LIVE, LRU, Status, cache_field, camera_from_dict
 log = logging.getLogger("adagrid.service")
 
 _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
+#: Work units a pool thread aims for per render: a unit is a run of tiles of
+#: one tile row traced in one call, so a render of many small tiles does not
+#: pay the Python of a call per tile under the interpreter lock (64-pixel
+#: tiles of a 512 x 512 tetra: 1.60x on 2 threads one tile a call, 1.66x at
+#: 128-pixel tiles), while enough units remain that a slow one never holds
+#: the others.
+UNITS_PER_THREAD = 16
+
+
+def work_units(rects, threads: int) -> list[list[int]]:
+    """The tile indices of ``rects`` (row-major, core.tile_rects) in runs of
+    at most ceil(tiles / (threads * UNITS_PER_THREAD)) consecutive tiles of
+    one tile row: each run is one rectangle, traced in one call."""
+    per = max(1, -(-len(rects) // (max(1, threads) * UNITS_PER_THREAD)))
+    units: list[list[int]] = []
+    for i, rect in enumerate(rects):
+        if units and len(units[-1]) < per and rects[units[-1][-1]][1] == rect[1]:
+            units[-1].append(i)
+        else:
+            units.append([i])
+    return units
 
 
 class EmbeddedExecutor:
@@ -172,13 +196,13 @@ class EmbeddedExecutor:
         writer = PngWriter(width, height)
         store.update_render(rid, first_start=time.time())
         futures = {
-            self._tiles.submit(self._tile, rid, i, rect, scene, accel, camera, options): i
-            for i, rect in enumerate(plan.rects)
+            self._tiles.submit(self._unit, rid, unit, plan.rects, scene, accel, camera, options): unit
+            for unit in work_units(plan.rects, self.settings.threads)
         }
         done: set[int] = set()
         for f in as_completed(futures):
             if f.result():
-                done.add(futures[f])
+                done.update(futures[f])
             while bands and all(i in done for i in bands[0]):
                 tiles = store.tiles(rid)
                 y0, y1 = plan.rects[bands[0][0]][1], plan.rects[bands[0][0]][3]
@@ -203,13 +227,20 @@ class EmbeddedExecutor:
             store.update_render(rid, finished=time.time())
             self.metrics.render(Status.DONE)
 
-    def _tile(self, rid, index, rect, scene, accel, camera, options) -> bool:
-        """Trace one tile into the store; False when the render no longer wants it."""
-        from core import render_tile, to_8bit
+    def _unit(self, rid, unit, rects, scene, accel, camera, options) -> bool:
+        """Trace the tiles ``unit`` (indices into ``rects``, a run of one tile
+        row: ``work_units``) in one call, and store each tile's pixels; the
+        unit's statistics go with its first tile (the others get none: only
+        their sum is used, and a rectangle's statistics are those of its
+        tiles summed), its time is shared evenly.  False when the render no
+        longer wants it."""
+        from core import empty_stats, render_tile, to_8bit
 
-        self._not_waiting(rid, 1)
+        self._not_waiting(rid, len(unit))
         if rid in self._cancelled or self._closing.is_set():
             return False
+        first, last = rects[unit[0]], rects[unit[-1]]
+        rect = (first[0], first[1], last[2], last[3])
         for attempt in range(1, self.settings.max_attempts + 1):
             try:
                 t0 = time.perf_counter()
@@ -220,10 +251,14 @@ class EmbeddedExecutor:
             except Exception:
                 if attempt == self.settings.max_attempts:
                     raise
-                log.warning("render %s tile %d failed (attempt %d), retrying", rid, index, attempt, exc_info=True)
+                log.warning("render %s tiles %d-%d failed (attempt %d), retrying", rid, unit[0], unit[-1], attempt,
+                            exc_info=True)
         seconds = time.perf_counter() - t0
         self.store.add_trace_time(rid, seconds)
         # To 8 bits here, on the tile's thread: the stitch, which runs alone, is left the PNG encode.
-        self.store.put_tile(rid, index, rect, to_8bit(rgb), stats)
-        self.metrics.add(tile_fields([seconds], stats["rays"]["total"]))
+        rgb = to_8bit(rgb)
+        for k, i in enumerate(unit):
+            x0, _, x1, _ = rects[i]
+            self.store.put_tile(rid, i, rects[i], rgb[:, x0 - rect[0]:x1 - rect[0]], stats if k == 0 else empty_stats())
+        self.metrics.add(tile_fields([seconds / len(unit)] * len(unit), stats["rays"]["total"]))
         return True
