@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import literally, njit, prange
 
 from core._jit import INLINE, JIT, KERNEL, PJIT
 from core._parallel import schedule
@@ -124,7 +124,11 @@ def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t
 def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out_t, out_p, counters_row):
     """Worker w of ``workers`` (one Scratch and Packet): chunks w, w + workers,
     ... of ``chunk`` rays (core._parallel; a multiple of LANES, so the packets
-    do not depend on the schedule), its STAT_* counts into counters_row."""
+    do not depend on the schedule), its STAT_* counts into counters_row.
+    ``packets`` is compiled as a constant (``literally``), so a query without
+    packets compiles no packet code (a cold ``intersect`` compiled in ~33 s
+    with it, ~14 s before packets)."""
+    literally(packets)
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
     pk = new_packet(n_prims, n_grids)
@@ -136,6 +140,7 @@ def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packet
 
 @njit(**PJIT)
 def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out_t, out_p, worker_counters):
+    literally(packets)
     workers = worker_counters.shape[0]
     for w in prange(workers):
         _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out_t, out_p,
@@ -161,6 +166,7 @@ def _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out):
 @njit(**JIT)
 def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out, counters_row):
     """Any hits, scheduled as ``_closest_worker``."""
+    literally(packets)
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
     pk = new_packet(n_prims, n_grids)
@@ -172,6 +178,7 @@ def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w
 
 @njit(**PJIT)
 def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out, worker_counters):
+    literally(packets)
     workers = worker_counters.shape[0]
     for w in prange(workers):
         _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out, worker_counters[w])
