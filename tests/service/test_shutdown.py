@@ -107,7 +107,14 @@ def test_sigterm_during_a_triangulation_and_a_render_exits_within_the_bound(serv
 
     def upload():
         try:
-            outcome["status"] = httpx.post(f"{base}/v1/scenes?filename=star.nff", content=star, timeout=600.0).status_code
+            # A probe below may hold the slot for a moment when the big upload
+            # arrives: it then answers 429 too, and tries again.
+            while True:
+                outcome["status"] = httpx.post(f"{base}/v1/scenes?filename=star.nff", content=star,
+                                               timeout=600.0).status_code
+                if outcome["status"] != 429:
+                    break
+                time.sleep(0.05)
         except httpx.HTTPError as err:
             outcome["error"] = err
 
