@@ -125,9 +125,11 @@ def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packet
     """Worker w of ``workers`` (one Scratch and Packet): chunks w, w + workers,
     ... of ``chunk`` rays (core._parallel; a multiple of LANES, so the packets
     do not depend on the schedule), its STAT_* counts into counters_row.
-    ``packets`` is compiled as a constant (``literally``), so a query without
-    packets compiles no packet code (a cold ``intersect`` compiled in ~33 s
-    with it, ~14 s before packets)."""
+    ``packets`` is compiled as a constant (``literally``), which spares a
+    query without packets part of the packet code: a cold ``intersect``
+    compiles in ~22 s (~33 s with a run-time flag, ~14 s before packets;
+    passing the lane tracer as a function argument compiled in ~12 s but
+    then missed numba's cache, ~4 s in every process)."""
     literally(packets)
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
