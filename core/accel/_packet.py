@@ -34,10 +34,10 @@ Lanes in SIMD: a slice's lane extents are one branch-free loop over all
 LANES lanes (``_slice``: AVX2 ``ymm`` code, int32 voxel indices so that
 their conversion vectorises), which also leaves the mask of lanes in each
 voxel column and row of the slice, so a voxel's lanes are one AND
-(``_cell_mask``); a triangle met by at least VEC_LANES lanes of a packet whose lanes share the
-watertight test's axes is tested for every lane at once (``_tri_lanes``, the
-scalar test's float64 operations in the same order, so bit-identical t);
-fewer lanes are tested one by one.
+(``_cell_mask``).  A triangle met by at least VEC_LANES lanes of a packet
+whose lanes share the watertight test's axes is tested for every lane at
+once (``_tri_lanes``: the scalar test's float64 operations in the same
+order, so bit-identical t); fewer lanes are tested one by one.
 
 Where it stands (benchmarks/PAPER_TABLES.md, "Packets"): exact on every
 lane, faster than ray by ray on a coarse regular grid (per-axis, density 1:
@@ -86,7 +86,10 @@ INF = np.inf
 PAD = 4.0 * SPAN_PAD  #: relative pad of a lane's u / v extent (module doc)
 COHERENT_COS = 0.98  #: ``coherent``: cosine of the widest angle between a lane and the packet's mean
 COHERENT_COS2 = COHERENT_COS * COHERENT_COS
-VEC_LANES = 16  #: lanes of a voxel from which the vectorised triangle test beats lane-by-lane tests
+#: Lanes meeting a triangle from which it is tested for all lanes at once
+#: (``_tri_lanes``): for every triangle it was slower (0.56x against 0.71x);
+#: 8, 16 and never measured the same on the SPD teapot and tetra.
+VEC_LANES = 16
 
 
 @intrinsic
