@@ -145,7 +145,8 @@ def render_image(scene, accel, camera: Camera | None = None, options: RenderOpti
     all of numba's threads with small chunks dealt round-robin
     (core._parallel), so no slow part of the image holds the other threads;
     sampled renders (samples > 1, adaptive) go tile by tile (``tile``
-    pixels), each tile parallel the same way.  ``threads``: numba threads
+    pixels), whole tiles on parallel Python threads, one numba thread each
+    (``_sampled_tiles``).  ``threads``: numba threads
     (default: numba's current count).  ``progress`` shows a tqdm bar on
     stderr.  ``reference``: an optional (H, W, 3) linear RGB image of the same
     view; the stats then hold its ``error`` block (core.render.error.image_error:
@@ -171,12 +172,15 @@ def render_image(scene, accel, camera: Camera | None = None, options: RenderOpti
         bar = tqdm(total=cf.height, unit="row", desc="render", leave=False)
     try:
         with num_threads(threads):
-            for x0, y0, x1, y1 in rects:
-                if sampled:
-                    rgb, s = render_tile(scene, accel, camera, x0, y0, x1, y1, options)
+            if sampled:
+                results = _sampled_tiles(scene, accel, camera, options, rects)
+            else:  # bands of whole rows: contiguous slices of the image
+                results = ((rect, None, stats_dict(_trace_rect(scene, accel, lattice_frame, options, *rect,
+                                                               image[rect[1]:rect[3]])))
+                           for rect in rects)
+            for (x0, y0, x1, y1), rgb, s in results:
+                if rgb is not None:
                     stitch_tiles(cf.width, cf.height, [((x0, y0, x1, y1), rgb)], out=image)
-                else:  # a band of whole rows: a contiguous slice of the image
-                    s = stats_dict(_trace_rect(scene, accel, lattice_frame, options, x0, y0, x1, y1, image[y0:y1]))
                 stats = merge_stats(stats, s)
                 if bar is not None and x1 == cf.width:
                     bar.update(y1 - y0)
@@ -186,6 +190,26 @@ def render_image(scene, accel, camera: Camera | None = None, options: RenderOpti
     if reference is not None:
         stats["error"] = image_error(image, reference)
     return image, stats
+
+
+def _sampled_tiles(scene, accel, camera, options, rects):
+    """(rect, rgb, stats) of each tile of a sampled render, in ``rects``'
+    order: on numba's current thread count of Python threads, each tile on
+    one numba thread (a sampled tile traces several small batches, and one
+    parallel region per batch spent its time waking threads: adaptive
+    sampling scaled 1.38x on 2 cores that way), so a slow tile never holds
+    the others.  No result depends on the threads."""
+    workers = min(numba.get_num_threads(), len(rects))
+    if workers <= 1:
+        for rect in rects:
+            yield (rect, *render_tile(scene, accel, camera, *rect, options))
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(workers, initializer=numba.set_num_threads, initargs=(1,)) as pool:
+        futures = [pool.submit(render_tile, scene, accel, camera, *rect, options) for rect in rects]
+        for rect, f in zip(rects, futures):
+            yield (rect, *f.result())
 
 
 def warm_up(kind: str = "brute") -> float:

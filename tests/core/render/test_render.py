@@ -323,9 +323,14 @@ def test_image_and_stats_are_bit_identical_whatever_the_tile(scene, regular, sam
     assert rgb.dtype == np.float32 and rgb.shape == (9, 16, 3)
 
 
-def test_threads_do_not_change_the_result(scene, regular):
-    one, st1 = render_image(scene, regular, options=RenderOptions(sampling="corners"), threads=1)
-    two, st2 = render_image(scene, regular, options=RenderOptions(sampling="corners"), threads=2)
+@pytest.mark.parametrize("options", [RenderOptions(sampling="corners"), RenderOptions(sampling="corners", samples=4),
+                                     RenderOptions(sampling="adaptive", spacing=4)])
+def test_threads_do_not_change_the_result(scene, regular, options):
+    """Whole renders on 1 and 2 threads: bands of rows in parallel regions,
+    and sampled renders' tiles on parallel Python threads (small tiles, so
+    there are many)."""
+    one, st1 = render_image(scene, regular, options=options, threads=1, tile=8)
+    two, st2 = render_image(scene, regular, options=options, threads=2, tile=8)
     np.testing.assert_array_equal(one, two)
     assert st1 == st2
 
