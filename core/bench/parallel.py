@@ -58,18 +58,25 @@ def speedup_row(what: str, pairs: list[tuple[float, float]], threads: int) -> di
             "best": best, "pairs": [round(r, 3) for r in ratios]}
 
 
-def render_rows(name: str, scene, accel, threads: int, repeats: int) -> list[dict]:
-    """One row per sampling: the whole render of the scene's own view."""
+#: ``--sampled`` rows: (label, RenderOptions fields) of the sampled renders,
+#: which trace tile by tile (core.render.tiles._sampled_tiles).
+SAMPLED = (("4 samples", {"sampling": "corners", "samples": 4}), ("adaptive", {"sampling": "adaptive"}))
+
+
+def render_rows(name: str, scene, accel, threads: int, repeats: int, sampled: bool = False) -> list[dict]:
+    """One row per sampling: the whole render of the scene's own view (and,
+    with ``sampled``, one per SAMPLED mode)."""
     from core.render.options import RenderOptions
     from core.render.tiles import render_image, scene_camera
 
     rows = []
     camera = scene_camera(scene)
-    for sampling in SAMPLINGS:
-        opts = RenderOptions(sampling=sampling)
+    modes = [(sampling, {"sampling": sampling}) for sampling in SAMPLINGS] + (list(SAMPLED) if sampled else [])
+    for label, fields in modes:
+        opts = RenderOptions(**fields)
         render_image(scene, accel, camera.with_size(16, 16), opts)  # compile / load the kernels
         ratios = paired_speedups(lambda: render_image(scene, accel, camera, opts), threads, repeats)
-        rows.append(speedup_row(f"render {name} {camera.width}x{camera.height} {sampling}", ratios, threads))
+        rows.append(speedup_row(f"render {name} {camera.width}x{camera.height} {label}", ratios, threads))
     return rows
 
 
@@ -131,13 +138,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="alternating 1-thread / N-thread pairs (default 5)")
     ap.add_argument("--rays", type=int, default=1_000_000, help="rays of the intersect/occluded batches (default 1e6)")
     ap.add_argument("--json", default=None, metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument("--sampled", action="store_true", help="also the sampled renders (4 samples, adaptive)")
     args = ap.parse_args(argv)
     if args.threads < 2:
         print("parallel: this machine gives numba one thread; nothing to compare", file=sys.stderr)
         return 2
     rows, queried = [], False
     for name, scene, accel in each_scene(args):
-        rows += render_rows(name, scene, accel, args.threads, args.repeats)
+        rows += render_rows(name, scene, accel, args.threads, args.repeats, args.sampled)
         if name == "teapot":  # the batch queries on the teapot's view
             rows += query_rows(scene, accel, args.rays, args.threads, args.repeats)
             queried = True
