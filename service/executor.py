@@ -46,18 +46,22 @@ _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
 UNITS_PER_THREAD = 16
 
 
-def work_units(rects, threads: int) -> list[list[int]]:
-    """The tile indices of ``rects`` (row-major, core.tile_rects) in runs of
-    at most ceil(tiles / (threads * UNITS_PER_THREAD)) consecutive tiles of
-    one tile row: each run is one rectangle, traced in one call."""
-    per = max(1, -(-len(rects) // (max(1, threads) * UNITS_PER_THREAD)))
-    units: list[list[int]] = []
+def tile_rows(rects) -> list[list[int]]:
+    """The tile indices of ``rects`` (row-major, core.tile_rects) row by row."""
+    rows: list[list[int]] = []
     for i, rect in enumerate(rects):
-        if units and len(units[-1]) < per and rects[units[-1][-1]][1] == rect[1]:
-            units[-1].append(i)
-        else:
-            units.append([i])
-    return units
+        if not rows or rects[rows[-1][0]][1] != rect[1]:
+            rows.append([])
+        rows[-1].append(i)
+    return rows
+
+
+def work_units(rects, threads: int) -> list[list[int]]:
+    """The tile indices of ``rects`` in runs of at most ceil(tiles / (threads
+    * UNITS_PER_THREAD)) consecutive tiles of one tile row (``tile_rows``):
+    each run is one rectangle, traced in one call."""
+    per = max(1, -(-len(rects) // (max(1, threads) * UNITS_PER_THREAD)))
+    return [row[i:i + per] for row in tile_rows(rects) for i in range(0, len(row), per)]
 
 
 class EmbeddedExecutor:
@@ -188,11 +192,7 @@ class EmbeddedExecutor:
         camera = camera_from_dict(plan.camera)
         options = RenderOptions.from_dict(plan.options)
         width, height = plan.camera["width"], plan.camera["height"]
-        bands: list[list[int]] = []
-        for i, rect in enumerate(plan.rects):
-            if not bands or plan.rects[bands[-1][0]][1] != rect[1]:
-                bands.append([])
-            bands[-1].append(i)
+        bands = tile_rows(plan.rects)  # rows of tiles not yet in the PNG
         writer = PngWriter(width, height)
         store.update_render(rid, first_start=time.time())
         futures = {
@@ -205,9 +205,10 @@ class EmbeddedExecutor:
                 done.update(futures[f])
             while bands and all(i in done for i in bands[0]):
                 tiles = store.tiles(rid)
-                y0, y1 = plan.rects[bands[0][0]][1], plan.rects[bands[0][0]][3]
-                writer.add(stitch_tiles(width, y1 - y0, [((x0, 0, x1, y1 - y0), tiles[i][1])
-                                                         for i in bands.pop(0) for x0, _, x1, _ in [plan.rects[i]]]))
+                row = bands.pop(0)
+                y0 = plan.rects[row[0]][1]
+                placed = [((x0, 0, x1, y1 - y0), tiles[i][1]) for i in row for x0, _, x1, y1 in [plan.rects[i]]]
+                writer.add(stitch_tiles(width, plan.rects[row[0]][3] - y0, placed))
         if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, Status.STITCHING, (Status.TRACING,)):
             return
 
@@ -255,7 +256,7 @@ class EmbeddedExecutor:
                             exc_info=True)
         seconds = time.perf_counter() - t0
         self.store.add_trace_time(rid, seconds)
-        # To 8 bits here, on the tile's thread: the stitch, which runs alone, is left the PNG encode.
+        # To 8 bits here, on the unit's thread, not on the coordinator that encodes the PNG.
         rgb = to_8bit(rgb)
         for k, i in enumerate(unit):
             x0, _, x1, _ = rects[i]

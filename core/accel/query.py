@@ -97,8 +97,9 @@ def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t
     """Nearest hits of rays i0..i1-1 with Scratch ``s`` and Packet ``pk`` (one
     chunk of ``_closest_kernel``), LANES consecutive rays at a time: with
     ``packets``, as one packet where they are coherent
-    (core.accel._packet.coherent), else ray by ray.  A plain function without reference counting, so the traversal
-    inlines into its loop and nothing is counted per ray."""
+    (core.accel._packet.coherent), else ray by ray.  A plain function
+    without reference counting, so the traversal inlines into its loop and
+    nothing is counted per ray."""
     for i in range(i0, i1, LANES):
         n = min(LANES, i1 - i)
         _load(pk, es, o, d, tmin, tmax, i, n)
