@@ -26,6 +26,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 
 import numba
+import numpy as np
 
 from core import AdagridError, Cancelled
 from service.cache import AccelCache
@@ -163,7 +164,7 @@ class EmbeddedExecutor:
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
-        from core import PngWriter, RenderOptions, build_accel, merge_stats, stitch_tiles
+        from core import PngWriter, RenderOptions, build_accel, merge_stats
 
         store = self.store
         scene = self._scene(sid)
@@ -205,10 +206,7 @@ class EmbeddedExecutor:
                 done.update(futures[f])
             while bands and all(i in done for i in bands[0]):
                 tiles = store.tiles(rid)
-                row = bands.pop(0)
-                y0 = plan.rects[row[0]][1]
-                placed = [((x0, 0, x1, y1 - y0), tiles[i][1]) for i in row for x0, _, x1, y1 in [plan.rects[i]]]
-                writer.add(stitch_tiles(width, plan.rects[row[0]][3] - y0, placed))
+                writer.add(np.concatenate([tiles[i][1] for i in bands.pop(0)], axis=1))  # a row spans the width
         if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, Status.STITCHING, (Status.TRACING,)):
             return
 

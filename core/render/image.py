@@ -26,20 +26,23 @@ PNG_COMPRESS_LEVEL = 1
 
 def to_8bit(rgb: np.ndarray) -> np.ndarray:
     """uint8 (H, W, 3) of a float (H, W, 3) linear RGB image, clamped to [0, 1]
-    (in float64, in place on one working copy); a uint8 image is already
-    that and comes back as it is.  Elementwise, so tiles may be converted
-    one by one (the embedded executor does)."""
+    in float64 (core.render._pixel_kernels.quantize, which releases the
+    interpreter lock); a uint8 image is already that and comes back as it
+    is.  Elementwise, so tiles may be converted one by one (the embedded
+    executor does)."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"expected an (H, W, 3) RGB array, got shape {rgb.shape}")
     if rgb.dtype == np.uint8:
         return np.ascontiguousarray(rgb)
-    a = np.array(rgb, dtype=np.float64)
-    np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=0.0)
-    np.clip(a, 0.0, 1.0, out=a)
-    a *= 255.0
-    np.rint(a, out=a)
-    return a.astype(np.uint8)
+    from core.render._pixel_kernels import quantize
+
+    if rgb.dtype not in (np.float32, np.float64):
+        rgb = rgb.astype(np.float64)
+    src = np.ascontiguousarray(rgb).reshape(-1)
+    out = np.empty(rgb.shape, np.uint8)
+    quantize(src, out.reshape(-1))
+    return out
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

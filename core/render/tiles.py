@@ -107,7 +107,8 @@ def stitch_tiles(width: int, height: int, tiles, out: np.ndarray | None = None) 
     into ``out``, or a new (height, width, 3) image of zeros of the first
     tile's dtype (float32 without tiles), and return it; pixels no tile covers
     keep their value.  The one place tiles become an image: sampled renders
-    here, the service's executor and partial images, and the workers' stitch."""
+    here, the service's partial images, and the workers' stitch (the embedded
+    executor joins its rows of tiles, which span the width, as PNG bands)."""
     tiles = iter(tiles)
     first = next(tiles, None)
     if out is None:

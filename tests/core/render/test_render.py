@@ -419,6 +419,22 @@ def test_png_is_clamped_8bit_without_gamma(tmp_path):
     np.testing.assert_array_equal(np.asarray(Image.open(path)), want)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_to_8bit_equals_numpy_clip_and_rint(dtype):
+    """The quantising kernel against the obvious numpy formula: NaN and -inf
+    to 0, +inf to 1, clamp, times 255, round half to even (every k + 1/2
+    level is in the image), on a strided view too."""
+    rng = np.random.default_rng(7)
+    rgb = rng.uniform(-0.5, 1.5, (9, 40, 3))
+    rgb.flat[:256] = (np.arange(256) + 0.5) / 255.0
+    rgb.flat[256:262] = [np.nan, np.inf, -np.inf, -0.0, 1.0, 0.0]
+    rgb = rgb.astype(dtype)
+    for img in (rgb, rgb[:, ::3]):
+        a = np.nan_to_num(np.array(img, np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+        want = np.rint(np.clip(a, 0.0, 1.0) * 255.0).astype(np.uint8)
+        np.testing.assert_array_equal(to_8bit(img), want)
+
+
 def test_cli_render_writes_png_and_stats(tmp_path):
     from core.cli import main
     from core.scene.nff import write_nff
