@@ -81,7 +81,10 @@ class EmbeddedExecutor:
         # One numba thread per pool thread: the tiles themselves are the parallelism.
         self._tiles = ThreadPoolExecutor(settings.threads, thread_name_prefix="adagrid-tile",
                                          initializer=numba.set_num_threads, initargs=(1,))
-        self._renders = ThreadPoolExecutor(2, thread_name_prefix="adagrid-render")
+        # A render thread builds accels; the adaptive build voxelizes on numba's thread count of
+        # Python threads (core.accel.adaptive._flatten): as many as trace tiles.
+        self._renders = ThreadPoolExecutor(2, thread_name_prefix="adagrid-render", initializer=numba.set_num_threads,
+                                           initargs=(min(settings.threads, numba.config.NUMBA_NUM_THREADS),))
         self._scenes = LRU(_SCENES_KEPT)  #: scene id -> parsed Scene
         self._cancelled: set[str] = set()
         self._closing = threading.Event()

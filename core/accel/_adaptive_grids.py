@@ -36,6 +36,8 @@ from core.accel._grid_build import (
 #: subvoxels, so a per-grid cap alone would still compound level by level.
 #: Measured on the generators' scenes: at most ~40 per item (space, 2 levels).
 FAMILY_REFS_PER_ITEM = 4 * MAX_REFS_PER_ITEM
+#: A cell cap no Eq. 5 grid reaches (its cells are about lambda * n): Eq. 5 uncapped.
+UNCAPPED = 1 << 40
 
 
 @njit(**JIT)
@@ -229,9 +231,13 @@ def _plan_subgrid(rows, ibox, member, nsmall, sbox, density, cells_left):
     it may poke out of the voxel by that pad; voxels per axis sres int64 (3,),
     Eq. 5 within cells_left, coarsened to MAX_REFS_PER_ITEM references per
     member; its member rows vrows int64 (nsmall,); its voxel count; its
-    references, 0 for a single voxel)."""
+    references, 0 for a single voxel; cells_left less its Eq. 5 voxels
+    uncapped: negative where cells_left decided them)."""
     sb = pad(sbox)
-    sres = eq5_resolution(sb, nsmall, density, cells_left)
+    sres = eq5_resolution(sb, nsmall, density, UNCAPPED)
+    slack = cells_left - sres[0] * sres[1] * sres[2]
+    if slack < 0:
+        sres = eq5_resolution(sb, nsmall, density, cells_left)
     vrows = np.empty(nsmall, np.int64)
     p = 0
     for t in range(rows.shape[0]):
@@ -243,7 +249,7 @@ def _plan_subgrid(rows, ibox, member, nsmall, sbox, density, cells_left):
     sres[0], sres[1], sres[2] = fit_refs(vbox, sb, sres[0], sres[1], sres[2], veps, MAX_REFS_PER_ITEM * nsmall)
     sc = sres[0] * sres[1] * sres[2]
     srefs = count_refs(vbox, sb, sres[0], sres[1], sres[2], veps) if sc > 1 else 0
-    return sb, sres, vrows, sc, srefs
+    return sb, sres, vrows, sc, srefs, slack
 
 
 @njit(**JIT)
@@ -289,8 +295,14 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
     remain (else it covers all, as above).
 
     Returns (gbox (G, 6), gres int64 (G, 3), glevel int64 (G,), counts int64
-    (C,) items per voxel, items int64 (M,)), the local grid first, voxels of
-    each grid in layout order.
+    (C,) items per voxel, items int64 (M,), margin), the local grid first,
+    voxels of each grid in layout order.  ``margin``: the least, over every
+    subvoxel grid planned, of the cells then left in cell_budget less the
+    grid's Eq. 5 voxels uncapped (and cell_budget less the family's cells):
+    negative where the budget decided something; any cell_budget smaller
+    by at most a margin >= 0 gives the same family (so local grids may be
+    voxelized side by side under a budget that assumes the others take
+    nothing, then checked: core.accel.adaptive._flatten).
     """
     k = ibox.shape[0]
     # Queue of grids: box, res, level, and the item rows each one bins.
@@ -310,6 +322,7 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
     nitem = 0
     ref_budget = FAMILY_REFS_PER_ITEM * max(k, 1)
     ref_used = 0
+    margin = cell_budget - used  # the least slack of the cell budget over every decision
     clip = np.empty(6)
     sbox = np.empty(6)
     cb = np.empty(6)
@@ -340,8 +353,9 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
                 _binned_voxel(g_box, g_res, c, clip)
                 nsmall = _pick_members(rows[a0:a1], ibox, is_prim, clip, big_item, max_objects, nprim, member, cb)
                 _members_box(rows[a0:a1], ibox, member, clip, cb, sbox)
-                sb, sres, vrows, sc, srefs = _plan_subgrid(rows[a0:a1], ibox, member, nsmall, sbox, density,
-                                                           cell_budget - used)
+                sb, sres, vrows, sc, srefs, slack = _plan_subgrid(rows[a0:a1], ibox, member, nsmall, sbox,
+                                                                  density, cell_budget - used)
+                margin = min(margin, slack)
                 if sc > 1 and used + sc <= cell_budget and ref_used + srefs <= ref_budget:
                     ref_used += srefs
                     used += sc
@@ -366,4 +380,4 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
                 nitem += 1
         ncell += nc
         qi += 1
-    return qbox[:nq].copy(), qres[:nq].copy(), qlev[:nq].copy(), counts[:ncell].copy(), items[:nitem].copy()
+    return qbox[:nq].copy(), qres[:nq].copy(), qlev[:nq].copy(), counts[:ncell].copy(), items[:nitem].copy(), margin

@@ -33,7 +33,10 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from core.accel import _adaptive_grids as _ag
@@ -204,9 +207,10 @@ def build(
 
     # 5-7. Voxelize every grid, grow subvoxel grids, flatten.
     stop_if(cancelled, "the adaptive grids' hierarchy")
-    accel, sub_count = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
-                                max_objects, max_levels, density, max_cells, p["big_item"], cancelled)
+    accel, sub_count, again = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
+                                       max_objects, max_levels, density, max_cells, p["big_item"], cancelled)
     stats["subvoxel_grids"] = sub_count
+    stats["voxelized_again"] = again
     peak.note(sum(a.nbytes for a in accel) * 2)
     stats["peak_build_bytes"] = peak.value
     clock.lap("time_voxelize_s")
@@ -325,9 +329,19 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
              big_item, cancelled=None):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
-    and their subvoxel grids into one AccelArrays.  shapes: the scene's (tri, sph,
-    cone) (_grid_build.scene_shapes).  ``cancelled`` (build's) is asked
-    before every local grid."""
+    and their subvoxel grids into one AccelArrays; returns (accel, subvoxel
+    grids, families voxelized again).  shapes: the scene's (tri, sph, cone)
+    (_grid_build.scene_shapes).  ``cancelled`` (build's) is asked before
+    every local grid.
+
+    Local grid g may use the cells the grids before it left in max_cells,
+    less one for each grid after it.  With more than one numba thread the
+    families are voxelized side by side on Python threads (the kernel holds
+    no interpreter lock), each under the budget it would get if the grids
+    before it took nothing; then, in order, a family whose real budget is
+    smaller by more than its margin (``_ag.voxelize_family``: the budget
+    decided nothing within it) is voxelized again under that budget.  So the
+    accel is the one-thread build's, bit for bit, whatever the threads."""
     tri, sph, cone = shapes
     # Tight boxes bottom-up, each padded (the shared rule of _grid_build), so a
     # parent holds its padded children.
@@ -344,35 +358,64 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
     child_order = np.argsort(parent[1:], kind="stable") + 1
     child_start = np.searchsorted(parent[child_order], np.arange(n_local + 1))
 
-    # Local grids' rows and voxels first, then every family's subvoxel grids in
-    # the order their ids were handed out, so grid_cell0 grows with the grid id.
-    loc, sub = [], []
-    n_sub = 0
-    used = 0
-    for g in range(n_local):
-        stop_if(cancelled, f"the adaptive grids' voxelization (local grid {g} of {n_local})")
+    def budget(g: int, used: int) -> int:
+        """Cells local grid g may use after the grids before it used ``used``."""
+        return max(max_cells - used - (n_local - 1 - g), 1)
+
+    def family(g: int, left: int) -> _Family:
         prims = by_grid[prim_start[g]:prim_start[g + 1]]
         kids = child_order[child_start[g]:child_start[g + 1]]
         ibox = np.ascontiguousarray(np.concatenate([bounds[prims], boxes[kids]]))
         icode = np.concatenate([prims, -(kids + 1)]).astype(np.int64)
         is_prim = np.zeros(len(icode), np.bool_)
         is_prim[: len(prims)] = True
-        # Every later local grid needs at least one voxel of the budget.
-        left = max(max_cells - used - (n_local - 1 - g), 1)
-        res = grid_resolution(boxes[g], len(icode), density, left)
+        full = grid_resolution(boxes[g], len(icode), density, _ag.UNCAPPED)
+        slack = left - int(np.prod(full))
+        res = full if slack >= 0 else grid_resolution(boxes[g], len(icode), density, left)
         # Heavily overlapping items: coarsen so the voxel lists stay O(items).
         res = np.array(fit_refs(ibox, boxes[g], *res, pad_epsilon(boxes[g]),
                                 MAX_REFS_PER_ITEM * max(len(icode), 1)), np.int64)
-        gb, gr, gl, cnt, its = _ag.voxelize_family(
+        # Subvoxel grids numbered from n_local here, renumbered when the families are joined.
+        gb, gr, gl, cnt, its, margin = _ag.voxelize_family(
             boxes[g], res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,
-            density, left, n_local + n_sub, float(big_item),
+            density, left, n_local, float(big_item),
         )
-        nc0 = int(np.prod(gr[0]))
-        ni0 = int(cnt[:nc0].sum())
-        loc.append((gb[:1], gr[:1], gl[:1], cnt[:nc0], its[:ni0]))
-        sub.append((gb[1:], gr[1:], gl[1:], cnt[nc0:], its[ni0:]))
-        used += int(np.prod(gr, axis=1).sum())
-        n_sub += len(gb) - 1
+        return _Family(gb, gr, gl, cnt, its, int(np.prod(gr, axis=1).sum()), left, min(slack, int(margin)))
+
+    futures = {}
+    workers = min(numba.get_num_threads(), n_local)
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    try:
+        if pool is not None:  # the biggest families first, so none is left for the end
+            for g in sorted(range(n_local), key=lambda g: prim_start[g] - prim_start[g + 1]):
+                futures[g] = pool.submit(family, g, budget(g, 0))
+        # Local grids' rows and voxels first, then every family's subvoxel grids in
+        # the order their ids were handed out, so grid_cell0 grows with the grid id.
+        loc, sub = [], []
+        n_sub = 0
+        used = 0
+        again = 0  # families voxelized side by side whose budget then shrank too far
+        for g in range(n_local):
+            # Asked here, on the build's thread, in order: a cancel stops the families not yet begun.
+            stop_if(cancelled, f"the adaptive grids' voxelization (local grid {g} of {n_local})")
+            left = budget(g, used)
+            fam = futures.pop(g).result() if g in futures else None
+            if fam is not None and fam.left - left > fam.margin:
+                fam, again = None, again + 1
+            if fam is None:
+                fam = family(g, left)
+            its = fam.items
+            if n_sub:
+                its = np.where(its <= -(n_local + 1), its - n_sub, its)
+            nc0 = int(np.prod(fam.res[0]))
+            ni0 = int(fam.counts[:nc0].sum())
+            loc.append((fam.box[:1], fam.res[:1], fam.level[:1], fam.counts[:nc0], its[:ni0]))
+            sub.append((fam.box[1:], fam.res[1:], fam.level[1:], fam.counts[nc0:], its[ni0:]))
+            used += fam.cells
+            n_sub += len(fam.box) - 1
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     parts = loc + sub
     grid_box = np.concatenate([p[0] for p in parts])
     grid_res = np.concatenate([p[1] for p in parts]).astype(np.int64)
@@ -386,7 +429,21 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
         KIND_GRID, grid_box=grid_box, grid_res=grid_res, grid_cell0=grid_cell0,
         grid_level=grid_level, cell_start=cell_start, items=items,
     )
-    return accel, n_sub
+    return accel, n_sub, again
+
+
+class _Family(NamedTuple):
+    """One local grid and its subvoxel grids (``_ag.voxelize_family``), the
+    cells they use, the budget they were made under and its margin."""
+
+    box: np.ndarray
+    res: np.ndarray
+    level: np.ndarray
+    counts: np.ndarray
+    items: np.ndarray
+    cells: int
+    left: int
+    margin: int
 
 
 def _fix_empty(box, root):

@@ -48,12 +48,16 @@ def register(subparsers) -> None:
     p.add_argument("--density", type=float, default=None, help="voxels per item, lambda of Eq. 5 (default 1)")
     p.add_argument("--resolution", choices=("cubic", "axis"), default=None,
                    help="regular grid: n^(1/3) per axis (cubic, default) or Eq. 5 per axis")
+    p.add_argument("--threads", type=int, default=None,
+                   help="threads of the build: the adaptive grids voxelize local grids side by side, "
+                        "with the same result on any count (default: numba's, every CPU)")
     p.add_argument("--stats", metavar="FILE.json", default=None, help="write every statistic to this JSON file")
     p.add_argument("--format", default=None, help="scene file format, when the extension does not say it")
     p.set_defaults(func=_build)
 
 
 def _build(args) -> int:
+    from core.render.tiles import num_threads
     from core.scene.io import load_scene
 
     given = {OPTIONS[k]: getattr(args, k) for k in OPTIONS if getattr(args, k) is not None}
@@ -66,7 +70,8 @@ def _build(args) -> int:
     t0 = time.perf_counter()
     scene = load_scene(args.scene, format=args.format)
     load_s = time.perf_counter() - t0
-    accel = build_accel(scene, args.accel, **given)
+    with num_threads(args.threads):
+        accel = build_accel(scene, args.accel, **given)
     report = build_report(accel)
     report["scene"] = str(args.scene)
     report["load_s"] = load_s

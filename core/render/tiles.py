@@ -126,7 +126,7 @@ def num_threads(threads: int | None):
         yield
         return
     if int(threads) < 1 or int(threads) > numba.config.NUMBA_NUM_THREADS:
-        raise AdagridError(f"render: threads={threads}: give 1 to {numba.config.NUMBA_NUM_THREADS} (the CPUs numba was started with)")
+        raise AdagridError(f"threads={threads}: give 1 to {numba.config.NUMBA_NUM_THREADS} (the CPUs numba was started with)")
     before = numba.get_num_threads()
     numba.set_num_threads(int(threads))
     try:

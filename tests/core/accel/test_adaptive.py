@@ -366,7 +366,7 @@ def test_big_primitives_stay_in_the_voxel_and_the_subvoxel_grid_fits_the_crowd()
     voxel = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
     one = np.ones(3, np.int64)
     for big_item in (0.25, 0.0):
-        gbox, gres, glevel, counts, items = voxelize_family(voxel, one, ibox, code, prim, *BOXES_ONLY, 12, 1, 1.0,
+        gbox, gres, glevel, counts, items, _ = voxelize_family(voxel, one, ibox, code, prim, *BOXES_ONLY, 12, 1, 1.0,
                                                              1 << 20, 1, big_item)
         assert len(gbox) == 2 and list(glevel) == [0, 1]
         listed = items[:counts[0]]
@@ -385,7 +385,7 @@ def test_big_primitives_stay_in_the_voxel_and_the_subvoxel_grid_fits_the_crowd()
     # A voxel whose small items are too few keeps the paper's rule.
     few = np.ascontiguousarray(np.concatenate([floor, small[:5], wall, floor + 0.001 * np.arange(6)[:, None]]))
     n = len(few)
-    gbox, _, _, counts, items = voxelize_family(voxel, one, few, np.arange(n, dtype=np.int64),
+    gbox, _, _, counts, items, _ = voxelize_family(voxel, one, few, np.arange(n, dtype=np.int64),
                                                 np.ones(n, np.bool_), *BOXES_ONLY, 12, 1, 1.0, 1 << 20, 1, 0.25)
     assert len(gbox) == 2 and items[:counts[0]].tolist() == [-2]
 
@@ -454,6 +454,31 @@ def test_build_is_deterministic():
     b = build_accel(clustered_scene(12), "adaptive", max_levels=2).arrays
     for x, y in zip(a, b):
         assert x.dtype == y.dtype and x.tobytes() == y.tobytes()
+
+
+@pytest.mark.parametrize("name, max_cells", [("gears.nff", None), ("gears.nff", 20_000), ("tree.nff", 500)])
+def test_build_on_two_threads_is_the_one_thread_build(name, max_cells):
+    """Local grids voxelized side by side under budgets that assume the grids
+    before them took nothing, then checked in order: the same arrays, bit
+    for bit, as one thread; under a tight max_cells the check sends families
+    back to be voxelized again."""
+    import numba
+
+    from core.render.tiles import num_threads
+    from core.scene.io import load_scene
+
+    assert numba.config.NUMBA_NUM_THREADS >= 2, "this test needs numba started with 2 or more threads"
+    scene = load_scene(spd_path(name))
+    kw = {} if max_cells is None else {"max_cells": max_cells}
+    with num_threads(1):
+        one = build_accel(scene, "adaptive", **kw)
+    with num_threads(2):
+        two = build_accel(scene, "adaptive", **kw)
+    assert one.stats["local_grids"] > 50
+    for x, y in zip(one.arrays, two.arrays):
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+    assert one.stats["voxelized_again"] == 0
+    assert (two.stats["voxelized_again"] > 0) == (max_cells is not None)
 
 
 def test_start_hierarchy_changes_little():
