@@ -367,6 +367,16 @@ def _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, li
 
 
 @njit(**JIT)
+def tree_memory(geom, acc, max_depth):
+    """The working memory of ``_trace_points``, allocated once per worker or
+    tile: (traversal Scratch, ray-tree stack, ray counts of one tree,
+    counter snapshot, colour out)."""
+    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
+    return (new_scratch(n_prims, acc.grid_box.shape[0]), np.empty((2 * max_depth + 2, S_LEN)),
+            np.zeros(NRAYS, np.int64), np.empty(NSTATS, np.int64), np.zeros(3))
+
+
+@njit(**JIT)
 def _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
                   max_depth, ambient, chunk, w, workers, rgb, counts_row):
     """Worker w of ``workers``: chunks w, w + workers, ... of ``chunk`` points
@@ -375,12 +385,7 @@ def _trace_worker(geom, acc, mats, prim_mat, lights, bg, frame, li, lj, owned,
     point that is not ``owned`` (a corner shared with another tile) adds no
     ray counts and has the accel counters put back as they were."""
     n = li.shape[0]
-    n_prims = geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]
-    scratch = new_scratch(n_prims, acc.grid_box.shape[0])
-    stack = np.empty((2 * max_depth + 2, S_LEN))
-    tree = np.zeros(NRAYS, np.int64)
-    snap = np.empty(NSTATS, np.int64)
-    out = np.zeros(3)
+    scratch, stack, tree, snap, out = tree_memory(geom, acc, max_depth)
     for c in range(w, (n + chunk - 1) // chunk, workers):
         _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj, owned,
                       max_depth, ambient, c * chunk, min(n, (c + 1) * chunk), rgb, counts_row)

@@ -27,7 +27,7 @@ with adaptive grids:
 2. A square is interpolated when its four corner colours differ by less
    than ``threshold`` (max abs per channel, linear RGB) *and* its corners
    hit the same source primitive (or all miss); the primitive ids come from
-   a separate nearest-hit query (``primary_prims``), made only for corners
+   a separate nearest-hit query (``_sampling_kernels._prims_points``), made only for corners
    of squares that pass the colour test.  Otherwise it is split at its
    integer midpoints and its children's corners traced, down to 1-pixel
    squares, which are final.  ``threshold=0`` therefore traces every corner:
@@ -60,10 +60,10 @@ from core.render.camera import camera_frame
 from core.render.stats import SAMPLING_COUNTS, stats_dict
 from core.render.trace import Tracer, check_tile
 
-#: below this many points a batch runs on one thread.  An adaptive tile traces
-#: one small batch per level; numba's OpenMP pool spin-waits, and on a loaded
-#: 2-core box a parallel launch measured 8-16 ms against ~30 us of work per
-#: Whitted point (on an idle machine it is microseconds).
+#: below this many points a batch of samples runs on one thread: numba's
+#: OpenMP pool spin-waits, and on a loaded 2-core box a parallel launch
+#: measured 8-16 ms against ~30 us of work per Whitted point (on an idle
+#: machine it is microseconds).
 SERIAL_POINTS = 256
 
 
@@ -125,108 +125,25 @@ def render_tile_samples(scene, accel, camera, x0: int, y0: int, x1: int, y1: int
 # --- adaptive area sampling ---------------------------------------------------
 
 
-def _touching(rects, x0, y0, x1, y1):
-    """Rows of int64 (m, 4) squares whose closed extent meets [x0, x1] x [y0, y1]."""
-    keep = (rects[:, 0] <= x1) & (rects[:, 2] >= x0) & (rects[:, 1] <= y1) & (rects[:, 3] >= y0)
-    return rects[keep]
-
-
-def _split(rects):
-    """Children of int64 (m, 4) squares, split at integer midpoints; a side of
-    one pixel is not split (its degenerate halves are dropped)."""
-    x0, y0, x1, y1 = rects.T
-    xm = np.where(x1 - x0 > 1, (x0 + x1) // 2, x1)
-    ym = np.where(y1 - y0 > 1, (y0 + y1) // 2, y1)
-    kids = np.concatenate([
-        np.stack([x0, y0, xm, ym], 1), np.stack([xm, y0, x1, ym], 1),
-        np.stack([x0, ym, xm, y1], 1), np.stack([xm, ym, x1, y1], 1),
-    ])
-    return kids[(kids[:, 2] > kids[:, 0]) & (kids[:, 3] > kids[:, 1])]
-
-
 def render_tile_adaptive(scene, accel, camera, x0: int, y0: int, x1: int, y1: int, options):
-    """``render_tile`` for ``sampling="adaptive"`` (see the module docstring).
+    """``render_tile`` for ``sampling="adaptive"`` (see the module docstring),
+    one call of core.render._sampling_kernels.adaptive_tile.
 
     Returns ``(rgb float32 (y1 - y0, x1 - x0, 3), stats)``."""
-    from core.render._sampling_kernels import fill_leaves
+    from core.render._sampling_kernels import adaptive_tile
 
     cf = camera_frame(camera, "corners")
     check_tile(cf, x0, y0, x1, y1)
-    w, h = cf.width, cf.height
-    s = options.spacing
-    threshold = options.threshold
-    tracer = Tracer(scene, accel, cf, options, serial_below=SERIAL_POINTS)
-
-    # -- the coarse squares touching the tile's corners, and their buffer -----
-    a_lo, a_hi = max(0, (x0 - 1) // s), min(-(-w // s) - 1, x1 // s)
-    b_lo, b_hi = max(0, (y0 - 1) // s), min(-(-h // s) - 1, y1 // s)
-    bx0, by0 = a_lo * s, b_lo * s
-    bx1, by1 = min((a_hi + 1) * s, w), min((b_hi + 1) * s, h)
-    nbx, nby = bx1 - bx0 + 1, by1 - by0 + 1
-    col = np.zeros((nby, nbx, 3))
-    traced = np.zeros((nby, nbx), np.bool_)
-    src = np.full((nby, nbx), -2, np.int64)  # -2: not queried yet
-    # Points this tile counts: its own corners, the last row / column only at the image edge.
-    own_x1 = x1 if x1 < w else w + 1
-    own_y1 = y1 if y1 < h else h + 1
-    stat = dict.fromkeys(SAMPLING_COUNTS, 0)
-    stat["lattice_points"] = (own_x1 - x0) * (own_y1 - y0)
-
-    def points(lin):
-        """Lattice coordinates and owned flags of buffer indices lin."""
-        px, py = lin % nbx + bx0, lin // nbx + by0
-        owned = ((px >= x0) & (px < own_x1) & (py >= y0) & (py < own_y1)).astype(np.uint8)
-        return px - w / 2.0, py - h / 2.0, owned
-
-    def trace(lin):
-        lin = np.unique(lin[~traced.reshape(-1)[lin]])
-        li, lj, owned = points(lin)
-        col.reshape(-1, 3)[lin] = tracer.colours(li, lj, owned)
-        traced.reshape(-1)[lin] = True
-        stat["traced_points"] += int(owned.sum())
-
-    def query(lin):
-        lin = np.unique(lin[src.reshape(-1)[lin] == -2])
-        li, lj, owned = points(lin)
-        src.reshape(-1)[lin] = tracer.sources(li, lj, owned)
-        stat["id_queries"] += int(owned.sum())
-
-    a, b = np.meshgrid(np.arange(a_lo, a_hi + 1), np.arange(b_lo, b_hi + 1))
-    rects = np.stack([a * s, b * s, np.minimum((a + 1) * s, w), np.minimum((b + 1) * s, h)], -1).reshape(-1, 4)
-    rects = rects.astype(np.int64)
-    leaves = []
-    while len(rects):
-        # -- trace the corners of this level's squares --------------------------
-        rects = _touching(rects, x0, y0, x1, y1)
-        cx = rects[:, [0, 2, 0, 2]] - bx0
-        cy = rects[:, [1, 1, 3, 3]] - by0
-        lin = cy * nbx + cx  # (m, 4) buffer indices of the corners
-        trace(lin.reshape(-1))
-        # 1-pixel squares are final: their corners are traced.
-        open_ = (rects[:, 2] - rects[:, 0] > 1) | (rects[:, 3] - rects[:, 1] > 1)
-        rects, lin = rects[open_], lin[open_]
-        # -- decide: interpolate where colours agree and one primitive is hit ---
-        c = col.reshape(-1, 3)[lin]  # (m, 4, 3)
-        smooth = (c.max(axis=1) - c.min(axis=1)).max(axis=1) < threshold
-        if np.any(smooth):
-            query(lin[smooth].reshape(-1))
-            ids = src.reshape(-1)[lin]
-            smooth &= np.all(ids == ids[:, :1], axis=1)
-        leaves.append(rects[smooth])
-        rects = _split(rects[~smooth])
-
-    # -- interpolate; the smallest square last, so it wins a shared point --------
-    leaves = np.concatenate(leaves) if leaves else np.zeros((0, 4), np.int64)
-    area = (leaves[:, 2] - leaves[:, 0]) * (leaves[:, 3] - leaves[:, 1])
-    leaves = np.ascontiguousarray(leaves[np.lexsort((leaves[:, 0], leaves[:, 1], -area))])
-    fill_leaves(col, traced, leaves, bx0, by0)
-
-    # -- pixels: the mean of four corners, summed as in ``corners`` sampling ------
-    pts = col[y0 - by0:y1 - by0 + 1, x0 - bx0:x1 - bx0 + 1]
-    pix = ((pts[:-1, :-1] + pts[:-1, 1:]) + (pts[1:, :-1] + pts[1:, 1:])) * 0.25
+    tracer = Tracer(scene, accel, cf, options)
+    mats, prim_mat, lights, bg = tracer.arrays
+    pix = np.empty((y1 - y0, x1 - x0, 3), np.float32)
+    stat = np.zeros(len(SAMPLING_COUNTS), np.int64)
+    adaptive_tile(tracer.geom, tracer.acc, mats, prim_mat, lights, bg, cf.frame, tracer.prim_source,
+                  options.max_depth, options.ambient, x0, y0, x1, y1, cf.width, cf.height,
+                  options.spacing, float(options.threshold), pix, tracer.counts, stat)
     stats = stats_dict(tracer.counts)
-    stats["sampling"] = {"mode": "adaptive", **stat}
-    return np.ascontiguousarray(pix, dtype=np.float32), stats
+    stats["sampling"] = {"mode": "adaptive", **dict(zip(SAMPLING_COUNTS, (int(v) for v in stat)))}
+    return pix, stats
 
 
 def render_tile_sampled(scene, accel, camera, x0: int, y0: int, x1: int, y1: int, options):

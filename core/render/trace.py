@@ -7,8 +7,8 @@
   inside the image.
 - ``Tracer``: one tile's kernel arguments (the accel checked against the
   scene by core.accel.query.arrays_of) and running ray counts; it traces
-  batches of lattice points for colours or for the source primitive hit,
-  each batch one kernel call on core._parallel's schedule.
+  batches of lattice points for colours, each batch one kernel call on
+  core._parallel's schedule.
 """
 
 from __future__ import annotations
@@ -80,19 +80,3 @@ class Tracer:
                      self.options.max_depth, self.options.ambient, chunk, rgb, counts)
         self.counts += counts[0] if len(counts) == 1 else counts.sum(axis=0)
         return rgb
-
-    def sources(self, li, lj, owned):
-        """int64 (n,) source primitive hit first by each point's eye ray, -1 on a miss."""
-        from core.render._sampling_kernels import prims_points
-
-        n = len(li)
-        prim = np.full(n, -1, np.int64)
-        if n == 0:
-            return prim
-        chunk, counts = schedule(n, NCOUNTS, serial_below=self.serial_below)
-        prims_points(self.geom, self.acc, self.cf.frame, np.ascontiguousarray(li), np.ascontiguousarray(lj),
-                     np.ascontiguousarray(owned), chunk, prim, counts)
-        self.counts += counts.sum(axis=0)
-        hit = prim >= 0
-        prim[hit] = self.prim_source[prim[hit]]
-        return prim
