@@ -167,7 +167,7 @@ class EmbeddedExecutor:
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
-        from core import PngWriter, RenderOptions, build_accel, merge_stats
+        from core import PngWriter, RenderOptions, build_accel, empty_stats, merge_stats
 
         store = self.store
         scene = self._scene(sid)
@@ -192,7 +192,8 @@ class EmbeddedExecutor:
 
         # Tiles: fanned out, progress counted as each finishes.  The PNG is
         # encoded here row of tiles by row of tiles as each row completes
-        # (tile_rects is row-major), so the encode overlaps the tracing.
+        # (tile_rects is row-major), and the row's statistics merged, so both
+        # overlap the tracing.
         camera = camera_from_dict(plan.camera)
         options = RenderOptions.from_dict(plan.options)
         width, height = plan.camera["width"], plan.camera["height"]
@@ -204,24 +205,25 @@ class EmbeddedExecutor:
             for unit in work_units(plan.rects, self.settings.threads)
         }
         done: set[int] = set()
+        stats = empty_stats()
         for f in as_completed(futures):
             if f.result():
                 done.update(futures[f])
             while bands and all(i in done for i in bands[0]):
                 tiles = store.tiles(rid)
-                writer.add(np.concatenate([tiles[i][1] for i in bands.pop(0)], axis=1))  # a row spans the width
+                row = bands.pop(0)
+                writer.add(np.concatenate([tiles[i][1] for i in row], axis=1))  # a row spans the width
+                for i in row:  # the statistics too, in index order, while the other rows trace
+                    stats = merge_stats(stats, tiles[i][2])
         if rid in self._cancelled or self._closing.is_set() or not store.transition(rid, Status.STITCHING, (Status.TRACING,)):
             return
 
-        # Stitch: what is left of the PNG, the statistics summed in index order.
+        # Stitch: what is left of the PNG.
         t0 = time.perf_counter()
         tiles = store.tiles(rid)
         missing = [i for i in range(len(plan.rects)) if i not in tiles]
         if missing or bands:
             raise RuntimeError(f"tiles {missing[:8]} have no result")
-        stats = None
-        for i in sorted(tiles):
-            stats = tiles[i][2] if stats is None else merge_stats(stats, tiles[i][2])
         store.put_png(rid, writer.data())
         store.drop_tiles(rid)
         store.update_render(rid, stats=stats, workers={"embedded": len(tiles)}, stitch_s=time.perf_counter() - t0)
