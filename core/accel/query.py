@@ -3,7 +3,10 @@
 Each facade validates and prepares in Python, then one ``prange`` kernel runs
 the rays in small chunks dealt round-robin to one worker per thread
 (core._parallel), each worker with its own Scratch, so a query allocates per
-worker and never per ray.  Results do not depend on the schedule.
+worker and never per ray.  Results do not depend on the schedule.  The passes
+over the whole batch outside the trace (the check for bad rays, the map to
+source primitives) run on the same schedule, so no serial pass caps a big
+batch's speedup.
 
 Directions may have any finite, non-zero magnitude, from subnormal components
 to ones near float64's largest value, and t is always in units of the
@@ -192,19 +195,71 @@ BAD_ZERO = 2
 
 
 @njit(**KERNEL)
-def _first_bad_ray(o, d):
-    """(index, BAD_NONFINITE or BAD_ZERO) of the first ray with a NaN or inf
-    in its origin or direction, or with a zero direction; (-1, 0) if none.
-    One pass (numpy's isfinite/any passes cost ~7 % of an eye-ray query)."""
-    for i in range(o.shape[0]):
-        s = 0.0
-        for a in range(3):
-            s += o[i, a] * 0.0 + d[i, a] * 0.0
-        if s != 0.0:
-            return i, BAD_NONFINITE
-        if d[i, 0] == 0.0 and d[i, 1] == 0.0 and d[i, 2] == 0.0:
-            return i, BAD_ZERO
+def _first_bad_in(o, d, chunk, w, workers):
+    """(index, BAD_NONFINITE or BAD_ZERO) of the first ray in worker w's
+    chunks (core._parallel) with a NaN or inf in its origin or direction, or
+    with a zero direction; (-1, 0) if none.  One pass (numpy's isfinite/any
+    passes cost ~7 % of an eye-ray query)."""
+    n = o.shape[0]
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            s = 0.0
+            for a in range(3):
+                s += o[i, a] * 0.0 + d[i, a] * 0.0
+            if s != 0.0:
+                return i, BAD_NONFINITE
+            if d[i, 0] == 0.0 and d[i, 1] == 0.0 and d[i, 2] == 0.0:
+                return i, BAD_ZERO
     return -1, 0
+
+
+@njit(**PJIT)
+def _first_bad_kernel(o, d, chunk, found):
+    """Each worker's ``_first_bad_in`` into found int64 (workers, 2)."""
+    workers = found.shape[0]
+    for w in prange(workers):
+        i, why = _first_bad_in(o, d, chunk, w, workers)
+        found[w, 0] = i
+        found[w, 1] = why
+
+
+def _first_bad_ray(o, d):
+    """(index, BAD_NONFINITE or BAD_ZERO) of the first bad ray, (-1, 0) if
+    none: on every thread, the first bad one of all workers' firsts."""
+    chunk, found = schedule(len(o), 2)
+    if len(found) == 0:
+        return -1, 0
+    if len(found) == 1:  # no parallel launch (trace_points' rule: safe from any thread)
+        return _first_bad_in(o, d, chunk, 0, 1)
+    _first_bad_kernel(o, d, chunk, found)
+    bad = found[found[:, 0] >= 0]
+    return (-1, 0) if not len(bad) else (int(bad[:, 0].min()), int(bad[np.argmin(bad[:, 0]), 1]))
+
+
+@njit(**JIT)
+def _sources_in(prim, prim_source, out, chunk, w, workers):
+    n = prim.shape[0]
+    for c in range(w, (n + chunk - 1) // chunk, workers):
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            p = prim[i]
+            out[i] = prim_source[p] if p >= 0 else -1
+
+
+@njit(**PJIT)
+def _sources_kernel(prim, prim_source, out, chunk, workers):
+    for w in prange(workers):
+        _sources_in(prim, prim_source, out, chunk, w, workers)
+
+
+def _sources(prim, prim_source):
+    """int64 (n,): prim_source[prim], -1 where prim is -1, on every thread."""
+    out = np.empty(len(prim), np.int64)
+    chunk, rows = schedule(len(prim), 1)
+    if len(rows) == 1:
+        _sources_in(prim, prim_source, out, chunk, 0, 1)
+    elif len(rows):
+        _sources_kernel(prim, prim_source, out, chunk, len(rows))
+    return out
 
 
 def arrays_of(scene, accel, caller: str = "intersect") -> AccelArrays:
@@ -242,12 +297,12 @@ def _rays(origins, directions, tmin, tmax):
     bounds = []
     for name, v in (("tmin", tmin), ("tmax", tmax)):
         a = np.asarray(v, dtype=np.float64)
-        if a.ndim == 0:
-            a = np.full(n, float(a))
-        elif a.shape != (n,):
+        if a.ndim != 0 and a.shape != (n,):
             raise AdagridError(f"intersect: {name} must be a number or an (n,) array, got shape {a.shape}")
         if np.any(np.isnan(a)):
             raise AdagridError(f"intersect: {name} holds NaN")
+        if a.ndim == 0:
+            a = np.full(n, float(a))
         bounds.append(np.ascontiguousarray(a))
     return o, d, bounds[0], bounds[1]
 
@@ -304,10 +359,7 @@ def intersect(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, count
     scene's source primitive (``scene.prim_source``) hit, (inf, -1) on a
     miss.  Arguments as ``intersect_prims``."""
     t, p = intersect_prims(scene, accel, origins, directions, tmin, tmax, counters=counters, packets=packets)
-    src = np.full(len(p), -1, np.int64)
-    hit = p >= 0
-    src[hit] = scene.prim_source[p[hit]]
-    return t, src
+    return t, _sources(p, np.ascontiguousarray(scene.prim_source, dtype=np.int64))
 
 
 def occluded(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counters=None, packets=False):

@@ -175,6 +175,30 @@ def test_bad_rays_name_the_fix(small, o, d, kw, match):
         intersect(scene, st_, o, d, **kw)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_first_bad_ray_of_a_big_batch_is_named_on_any_thread_count(small, threads):
+    """Bad rays in several chunks of two workers (a zero direction late, a
+    NaN in a chunk the other worker takes, an inf later still): the error
+    names the first, checked against numpy, on 1 and 2 threads."""
+    from core.render.tiles import num_threads
+
+    scene, st_ = small
+    n = 200_000
+    rng = np.random.default_rng(5)
+    o = rng.normal(size=(n, 3))
+    d = rng.normal(size=(n, 3))
+    d[150_123] = 0.0
+    o[97_777, 2] = np.nan
+    d[180_000, 0] = np.inf
+    bad = ~np.isfinite(o).all(axis=1) | ~np.isfinite(d).all(axis=1) | ~d.any(axis=1)
+    first = int(np.flatnonzero(bad)[0])
+    with num_threads(threads), pytest.raises(AdagridError, match=f"ray {first} is not finite"):
+        occluded(scene, st_, o, d)
+    o[97_777, 2] = 0.0
+    with num_threads(threads), pytest.raises(AdagridError, match="direction 150123 is zero"):
+        intersect(scene, st_, o, d)
+
+
 def test_an_accel_of_another_scene_is_rejected(small):
     scene, st_ = small
     other = Scene.from_arrays(spheres=[[0.0, 0.0, 0.0, 1.0]])
