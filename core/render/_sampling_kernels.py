@@ -152,12 +152,6 @@ def adaptive_tile(geom, acc, mats, prim_mat, lights, bg, frame, prim_source, max
 
     # One traversal scratch and ray-tree stack for every batch of the tile.
     scratch, stack, tree, snap, out = tree_memory(geom, acc, max_depth)
-    li = np.empty(npts)
-    lj = np.empty(npts)
-    owned = np.empty(npts, np.uint8)
-    idx = np.empty(npts, np.int64)
-    rgb = np.empty((npts, 3))
-    prim = np.empty(npts, np.int64)
 
     # The coarse squares touching the tile's corners, rows of b, then a.
     na = a_hi - a_lo + 1
@@ -182,6 +176,14 @@ def adaptive_tile(geom, acc, mats, prim_mat, lights, bg, frame, prim_source, max
                 keep += 1
         m = keep
         lin = np.empty((max(m, 1), 4), np.int64)
+        # A level's batches: at most its squares' corners, and no more than the buffer's points.
+        nmax = max(min(4 * m, npts), 1)
+        li = np.empty(nmax)
+        lj = np.empty(nmax)
+        owned = np.empty(nmax, np.uint8)
+        idx = np.empty(nmax, np.int64)
+        rgb = np.empty((nmax, 3))
+        prim = np.empty(nmax, np.int64)
         for r in range(m):
             lin[r, 0] = (rects[r, 1] - by0) * nbx + rects[r, 0] - bx0
             lin[r, 1] = (rects[r, 1] - by0) * nbx + rects[r, 2] - bx0
