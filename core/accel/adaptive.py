@@ -400,7 +400,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
             stop_if(cancelled, f"the adaptive grids' voxelization (local grid {g} of {n_local})")
             left = budget(g, used)
             fam = futures.pop(g).result() if g in futures else None
-            if fam is not None and fam.left - left > fam.margin:
+            if fam is not None and fam.left - left > max(fam.margin, 0):  # the same budget gives the same family
                 fam, again = None, again + 1
             if fam is None:
                 fam = family(g, left)
