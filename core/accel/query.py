@@ -233,7 +233,10 @@ def _first_bad_ray(o, d):
         return _first_bad_in(o, d, chunk, 0, 1)
     _first_bad_kernel(o, d, chunk, found)
     bad = found[found[:, 0] >= 0]
-    return (-1, 0) if not len(bad) else (int(bad[:, 0].min()), int(bad[np.argmin(bad[:, 0]), 1]))
+    if not len(bad):
+        return -1, 0
+    i, why = bad[np.argmin(bad[:, 0])]
+    return int(i), int(why)
 
 
 @njit(**JIT)

@@ -93,12 +93,15 @@ def fill_leaves(col, traced, leaves, bx0, by0):
 
 
 @njit(**JIT)
-def _batch(lin, m, done, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx):
-    """The distinct buffer indices among lin[:m] (m, 4) not ``done``, as
+def _batch(lin, m, pick, done, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx):
+    """The distinct buffer indices among the rows r < m of lin (m, 4) with
+    pick[r], not ``done``, as
     lattice offsets li, lj and owned flags (the buffer's points (x, y) at
     [(y - by0) * nbx + x - bx0]); their indices into idx.  Returns their count."""
     n = 0
     for r in range(m):
+        if not pick[r]:
+            continue
         for c in range(4):
             k = lin[r, c]
             if done[k] or mark[k]:
@@ -190,7 +193,7 @@ def adaptive_tile(geom, acc, mats, prim_mat, lights, bg, frame, prim_source, max
             lin[r, 2] = (rects[r, 3] - by0) * nbx + rects[r, 0] - bx0
             lin[r, 3] = (rects[r, 3] - by0) * nbx + rects[r, 2] - bx0
         # -- trace the corners not traced yet -------------------------------------
-        n = _batch(lin, m, tflat, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx)
+        n = _batch(lin, m, np.ones(max(m, 1), np.bool_), tflat, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx)
         _trace_points(geom, acc, scratch, stack, tree, snap, out, mats, prim_mat, lights, bg, frame, li, lj,
                       owned, max_depth, ambient, 0, n, rgb, counts)
         for q in range(n):
@@ -219,12 +222,7 @@ def adaptive_tile(geom, acc, mats, prim_mat, lights, bg, frame, prim_source, max
                 keep += 1
         m = keep
         # -- the source primitives of smooth squares' corners -------------------------
-        ns = 0
-        for r in range(m):
-            if smooth[r]:
-                lin[ns] = lin[r]
-                ns += 1
-        n = _batch(lin, ns, queried, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx)
+        n = _batch(lin, m, smooth, queried, mark, nbx, bx0, by0, x0, y0, own_x1, own_y1, w, h, li, lj, owned, idx)
         _prims_points(geom, acc, scratch, snap, frame, li, lj, owned, 0, n, prim, counts)
         for q in range(n):
             p = prim[q]
@@ -237,11 +235,8 @@ def adaptive_tile(geom, acc, mats, prim_mat, lights, bg, frame, prim_source, max
         for r in range(m):
             ok = smooth[r]
             if ok:
-                c0 = (rects[r, 1] - by0) * nbx + rects[r, 0] - bx0
-                for k in ((rects[r, 1] - by0) * nbx + rects[r, 2] - bx0,
-                          (rects[r, 3] - by0) * nbx + rects[r, 0] - bx0,
-                          (rects[r, 3] - by0) * nbx + rects[r, 2] - bx0):
-                    ok = ok and src[k] == src[c0]
+                for c in range(1, 4):
+                    ok = ok and src[lin[r, c]] == src[lin[r, 0]]
             if ok:
                 if nl == leaves.shape[0]:
                     grown = np.empty((2 * nl, 4), np.int64)

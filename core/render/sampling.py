@@ -27,10 +27,10 @@ with adaptive grids:
 2. A square is interpolated when its four corner colours differ by less
    than ``threshold`` (max abs per channel, linear RGB) *and* its corners
    hit the same source primitive (or all miss); the primitive ids come from
-   a separate nearest-hit query (``_sampling_kernels._prims_points``), made only for corners
-   of squares that pass the colour test.  Otherwise it is split at its
-   integer midpoints and its children's corners traced, down to 1-pixel
-   squares, which are final.  ``threshold=0`` therefore traces every corner:
+   a separate nearest-hit query (``_sampling_kernels._prims_points``), made
+   only for corners of squares that pass the colour test.  Otherwise it is
+   split at its integer midpoints and its children's corners traced, down
+   to 1-pixel squares, which are final.  ``threshold=0`` therefore traces every corner:
    the ``corners`` image exactly.
 3. Lattice points not traced get bilinear values from the squares that
    cover them, the smallest square last (ties: later in (y, x) order), so a
