@@ -40,11 +40,14 @@ log = logging.getLogger("adagrid.service")
 _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
 #: Work units a pool thread aims for per render: a unit is a run of tiles of
 #: one tile row traced in one call, so a render of many small tiles does not
-#: pay the Python of a call per tile under the interpreter lock (64-pixel
-#: tiles of a 512 x 512 tetra: 1.60x on 2 threads one tile a call, 1.66x at
-#: 128-pixel tiles), while enough units remain that a slow one never holds
-#: the others.
-UNITS_PER_THREAD = 16
+#: pay the Python of a call per tile under the interpreter lock, while
+#: enough units remain that a slow one never holds the others.  A unit's
+#: Python (~0.2 ms, ~0.4 ms with the lock contended) is what sets the count:
+#: the 512 x 512 SPD tetra in 64-pixel tiles, on 2 threads against 1, one
+#: interleaved run of 12 rounds against ``adagrid serve``: 1.79x with 4
+#: units per thread, 1.83x with 8, 1.69x with 16 (corners 1.74 / 1.79 /
+#: 1.69; the balls 1.82 / 1.87 / 1.82).  One tile a call gave 1.60x.
+UNITS_PER_THREAD = 8
 
 
 def tile_rows(rects) -> list[list[int]]:
