@@ -38,16 +38,21 @@ from worker.protocol import LIVE, LRU, Status, cache_field, camera_from_dict
 log = logging.getLogger("adagrid.service")
 
 _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
-#: Work units a pool thread aims for per render: a unit is a run of tiles of
-#: one tile row traced in one call, so a render of many small tiles does not
-#: pay the Python of a call per tile under the interpreter lock, while
-#: enough units remain that a slow one never holds the others.  A unit's
-#: Python (~0.2 ms, ~0.4 ms with the lock contended) is what sets the count:
-#: the 512 x 512 SPD tetra in 64-pixel tiles, on 2 threads against 1, one
-#: interleaved run of 12 rounds against ``adagrid serve``: 1.79x with 4
-#: units per thread, 1.83x with 8, 1.69x with 16 (corners 1.74 / 1.79 /
-#: 1.69; the balls 1.82 / 1.87 / 1.82).  One tile a call gave 1.60x.
-UNITS_PER_THREAD = 8
+#: Guided self-scheduling (Polychronopoulos & Kuck, 1987) of a render's work
+#: units: each unit takes 1 / (GUIDE * threads) of the tiles still left,
+#: within one tile row, so the first units are long and the last are
+#: single tiles.  A unit's Python (~0.2 ms, ~0.4 ms with the interpreter
+#: lock contended) then stays a small part of the render, and the last
+#: units, handed to whichever thread is free, end within a tile of each
+#: other.  Fixed runs of 1/(8 threads) of the image could leave one thread
+#: idle for up to a unit at the end; runs of 1/(16 threads) paid the Python
+#: of twice as many units.  Simulated from each SPD scene's measured 1-thread
+#: tile costs at 512 x 512, with 0.4 ms a unit, 2 threads against 1: guided
+#: 1.92-1.99x, fixed 8 units per thread 1.89-1.98x, fixed 16 1.84-1.99x
+#: (the tetra, 73 ms, is the low end of each).  Measured against ``adagrid
+#: serve`` on the tetra (one interleaved run of 12 rounds), fixed runs gave
+#: 1.79x at 4 units per thread, 1.83x at 8 and 1.69x at 16.
+GUIDE = 3
 
 
 def tile_rows(rects) -> list[list[int]]:
@@ -61,11 +66,20 @@ def tile_rows(rects) -> list[list[int]]:
 
 
 def work_units(rects, threads: int) -> list[list[int]]:
-    """The tile indices of ``rects`` in runs of at most ceil(tiles / (threads
-    * UNITS_PER_THREAD)) consecutive tiles of one tile row (``tile_rows``):
-    each run is one rectangle, traced in one call."""
-    per = max(1, -(-len(rects) // (max(1, threads) * UNITS_PER_THREAD)))
-    return [row[i:i + per] for row in tile_rows(rects) for i in range(0, len(row), per)]
+    """The tile indices of ``rects`` in runs of consecutive tiles of one tile
+    row (``tile_rows``), each run one rectangle traced in one call: a run
+    takes ceil(left / (GUIDE * threads)) tiles, ``left`` the tiles not in an
+    earlier run, or the rest of its row if fewer."""
+    units: list[list[int]] = []
+    left = len(rects)
+    share = GUIDE * max(1, int(threads))
+    for row in tile_rows(rects):
+        i = 0
+        while i < len(row):
+            units.append(row[i:i + max(1, -(-left // share))])
+            i += len(units[-1])
+            left -= len(units[-1])
+    return units
 
 
 class EmbeddedExecutor:
