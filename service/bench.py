@@ -2,6 +2,7 @@
 embedded service with 1 thread and with N.
 
     python -m service.bench [--dir ../shared/spd] [--scenes teapot,balls] [--threads N] [--repeats 5]
+    python -m service.bench --simulate [--dir ...] [--scenes ...] [--threads N]
 
 Two ``adagrid serve`` processes (no Redis: the embedded executor,
 ``ADAGRID_THREADS`` 1 and N, each on a free port of 127.0.0.1) get the same
@@ -15,6 +16,13 @@ The client is this process, not the services': a client in the service's
 process (FastAPI's TestClient) spends ~3 ms of CPU per request, which a
 render on every core pays and a render on one core does not.  It lives
 beside the service because it runs one (core may not import service).
+
+``--simulate`` checks the executor's schedule (service.executor.work_units)
+apart from the machine's noise: it times every tile of the same renders
+alone on one thread (the best of BEST_OF), then hands the work units of 1
+and of N threads, in order, to whichever simulated thread is free first,
+each unit costing its tiles plus UNIT_S, and reports t(1) / t(N) of the
+two finishing times.
 """
 
 from __future__ import annotations
@@ -33,6 +41,9 @@ from pathlib import Path
 POLL_S = 0.05
 #: Seconds a service is given to answer its first health check.
 START_S = 60.0
+#: ``--simulate``: the cost of one work unit beyond its tiles, in seconds (a
+#: unit's Python under a contended interpreter lock, measured on 2 cores).
+UNIT_S = 0.0004
 
 
 def _free_port() -> int:
@@ -77,6 +88,49 @@ def _render(client, sid: str, body: dict) -> float:
             return float(state["timings"]["total_s"])  # created -> finished: not the polling's
 
 
+def _finish_time(units, tile_s, threads: int) -> float:
+    """When the last of ``units`` (lists of tile indices, handed out in order
+    to whichever of ``threads`` is free first) is done, each costing its
+    tiles' ``tile_s`` plus UNIT_S."""
+    import heapq
+
+    free = [0.0] * threads
+    for unit in units:
+        heapq.heappush(free, heapq.heappop(free) + sum(tile_s[i] for i in unit) + UNIT_S)
+    return max(free)
+
+
+def simulate_rows(name: str, path: Path, threads: int, tile: int) -> list[str]:
+    """Table rows of the simulated schedule (``--simulate``) of one scene."""
+    from core import RenderOptions, build_accel, load_scene, render_tile, tile_rects
+    from core.bench import BEST_OF, SAMPLINGS
+    from core.render.tiles import num_threads, scene_camera
+    from service.executor import work_units
+
+    scene = load_scene(path)
+    accel = build_accel(scene, "adaptive")
+    camera = scene_camera(scene)
+    rects = tile_rects(camera.width, camera.height, tile)
+    rows = []
+    with num_threads(1):
+        for sampling in SAMPLINGS:
+            options = RenderOptions(sampling=sampling)
+            render_tile(scene, accel, camera, *rects[0], options)  # compile
+            tile_s = []
+            for rect in rects:
+                took = []
+                for _ in range(BEST_OF):
+                    t0 = time.perf_counter()
+                    render_tile(scene, accel, camera, *rect, options)
+                    took.append(time.perf_counter() - t0)
+                tile_s.append(min(took))
+            one, many = work_units(rects, 1), work_units(rects, threads)
+            ratio = _finish_time(one, tile_s, 1) / _finish_time(many, tile_s, threads)
+            rows.append(f"| {name} {sampling}, {tile}px tiles | {sum(tile_s) * 1e3:.0f} | {len(one)} / {len(many)} | "
+                        f"{threads} | {ratio:.2f}x |")
+    return rows
+
+
 def main(argv=None) -> int:
     from core.bench import BEST_OF, SAMPLINGS, best_of_alternating, speedup_row, speedup_table
 
@@ -86,7 +140,15 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--tile", type=int, default=64)
+    ap.add_argument("--simulate", action="store_true", help="simulate the executor's schedule from tile costs timed "
+                    "alone (no service, no noise from the machine's other work)")
     args = ap.parse_args(argv)
+    if args.simulate:
+        print("| render | trace on 1 thread (ms) | units on 1 / N threads | threads | simulated speedup |")
+        print("| --- | --- | --- | --- | --- |")
+        for name in args.scenes.split(","):
+            print("\n".join(simulate_rows(name, Path(args.dir) / f"{name}.nff", args.threads, args.tile)), flush=True)
+        return 0
     rows = []
     with ExitStack() as stack:
         clients = {n: _service(stack, n) for n in (1, args.threads)}
