@@ -47,9 +47,10 @@ _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
 #: other.  Fixed runs of 1/(8 threads) of the image could leave one thread
 #: idle for up to a unit at the end; runs of 1/(16 threads) paid the Python
 #: of twice as many units.  Simulated from each SPD scene's measured 1-thread
-#: tile costs at 512 x 512, with 0.4 ms a unit, 2 threads against 1: guided
-#: 1.92-1.99x, fixed 8 units per thread 1.89-1.98x, fixed 16 1.84-1.99x
-#: (the tetra, 73 ms, is the low end of each).  Measured against ``adagrid
+#: tile costs at 512 x 512, with 0.4 ms a unit, 2 threads against 1
+#: (``python -m service.bench --simulate``): guided 1.92-1.99x; the fixed
+#: schedules it replaced, simulated the same way, 1.89-1.98x at 8 units per
+#: thread and 1.84-1.99x at 16 (the tetra, 73 ms, is the low end of each).  Measured against ``adagrid
 #: serve`` on the tetra (one interleaved run of 12 rounds), fixed runs gave
 #: 1.79x at 4 units per thread, 1.83x at 8 and 1.69x at 16.
 GUIDE = 3
