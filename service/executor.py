@@ -50,9 +50,10 @@ _SCENES_KEPT = 4  #: parsed scenes kept for later renders of the same scene
 #: tile costs at 512 x 512, with 0.4 ms a unit, 2 threads against 1
 #: (``python -m service.bench --simulate``): guided 1.92-1.99x; the fixed
 #: schedules it replaced, simulated the same way, 1.89-1.98x at 8 units per
-#: thread and 1.84-1.99x at 16 (the tetra, 73 ms, is the low end of each).  Measured against ``adagrid
-#: serve`` on the tetra (one interleaved run of 12 rounds), fixed runs gave
-#: 1.79x at 4 units per thread, 1.83x at 8 and 1.69x at 16.
+#: thread and 1.84-1.99x at 16 (the tetra, 73 ms, is the low end of each).
+#: Measured against ``adagrid serve`` on the tetra (one interleaved run of
+#: 12 rounds), fixed runs gave 1.79x at 4 units per thread, 1.83x at 8 and
+#: 1.69x at 16.
 GUIDE = 3
 
 
