@@ -7,10 +7,14 @@ one-thread trace runs the kernels' serial worker without entering numba's
 threading layer (core.render._kernels.trace_points), so the tiles may run
 concurrently under any layer (the default ``workqueue`` aborts on concurrent
 parallel launches), and the kernels release the GIL.  Work units (runs of
-tiles of one tile row, ``work_units``, about UNITS_PER_THREAD per thread)
-are handed to whichever pool thread is free, so a slow one never holds the
-others; one parallel region per tile instead measured 1.2x on 2 cores, as
-waking a second thread for every 64 x 64 tile cost about what the tile did.
+tiles of one tile row, ``work_units``: guided, long ones first and single
+tiles last) are handed to whichever pool thread is free, so a slow one
+never holds the others.  One parallel region per tile instead measured 1.2x
+on 2 cores, as waking a second thread for every 64 x 64 tile cost about what
+the tile did; one region per row of tiles over all the threads (as the CLI
+traces), with the PNG encoded beside it, measured 1.61-1.66x on the tetra
+against 1.70-1.74x for these units (2026-12-18): the encode and the HTTP
+requests then take CPU from the region's threads.
 The coordinator encodes the PNG row of tiles by row of tiles as they
 complete (core.PngWriter), so the encode overlaps the tracing.
 
