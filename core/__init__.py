@@ -51,6 +51,7 @@ _EXPORTS = {
     "orbit_cameras": "core.render.camera",
     "render_tile": "core.render.tiles",
     "render_image": "core.render.tiles",
+    "scene_camera": "core.render.tiles",
     "stitch_tiles": "core.render.tiles",
     "tile_rects": "core.render.tiles",
     "num_threads": "core.render.tiles",

@@ -102,9 +102,8 @@ def _finish_time(units, tile_s, threads: int) -> float:
 
 def simulate_rows(name: str, path: Path, threads: int, tile: int) -> list[str]:
     """Table rows of the simulated schedule (``--simulate``) of one scene."""
-    from core import RenderOptions, build_accel, load_scene, render_tile, tile_rects
+    from core import RenderOptions, build_accel, load_scene, num_threads, render_tile, scene_camera, tile_rects
     from core.bench import BEST_OF, SAMPLINGS
-    from core.render.tiles import num_threads, scene_camera
     from service.executor import work_units
 
     scene = load_scene(path)
