@@ -36,9 +36,12 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-#: Status polling interval: a poll takes CPU from the tracing (at 2 ms it cost
-#: 2 threads a fifth of their speedup), and total_s does not depend on it.
-POLL_S = 0.05
+#: Status polling interval.  A status request costs the service ~1-3 ms of CPU
+#: on this 2-core VM (uvicorn, FastAPI, the state's model), which a render on
+#: every core pays and a render on one core does not, and total_s does not
+#: depend on it: polled every 50 ms, a 240 ms render on 2 threads gave ~2-3 %
+#: of its time to the polls.
+POLL_S = 0.2
 #: Seconds a service is given to answer its first health check.
 START_S = 60.0
 #: ``--simulate``: the cost of one work unit beyond its tiles, in seconds (a
