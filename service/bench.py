@@ -39,8 +39,8 @@ from pathlib import Path
 #: Status polling interval.  A status request costs the service ~1-3 ms of CPU
 #: on this 2-core VM (uvicorn, FastAPI, the state's model), which a render on
 #: every core pays and a render on one core does not, and total_s does not
-#: depend on it: polled every 50 ms, a 240 ms render on 2 threads gave ~2-3 %
-#: of its time to the polls.
+#: depend on it: polled every 50 ms, a 240 ms render on 2 threads would lose
+#: ~2-3 % of its time to them (5 polls of ~2.5 ms, an estimate).
 POLL_S = 0.2
 #: Seconds a service is given to answer its first health check.
 START_S = 60.0
