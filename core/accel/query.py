@@ -144,12 +144,36 @@ def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packet
     counters_row[:] = s.counters
 
 
+# The entry points called from Python, ``packets`` compiled in as a constant
+# of each: a call from Python that passes it to a ``literally`` argument
+# goes through numba's typing every time (~7 ms a call, measured: half the
+# set-up per ray of a 147k-ray query), where a call without one is
+# dispatched at once.  One worker (no parallel launch) or every worker.
+
+
+@njit(**JIT)
+def _closest_one(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, counters_row):
+    _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, False, 0, 1, out_t, out_p, counters_row)
+
+
+@njit(**JIT)
+def _closest_one_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, counters_row):
+    _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, True, 0, 1, out_t, out_p, counters_row)
+
+
 @njit(**PJIT)
-def _closest_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out_t, out_p, worker_counters):
-    literally(packets)
+def _closest_all(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, worker_counters):
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out_t, out_p,
+        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, False, w, workers, out_t, out_p,
+                        worker_counters[w])
+
+
+@njit(**PJIT)
+def _closest_all_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out_t, out_p, worker_counters):
+    workers = worker_counters.shape[0]
+    for w in prange(workers):
+        _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, True, w, workers, out_t, out_p,
                         worker_counters[w])
 
 
@@ -182,12 +206,34 @@ def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w
     counters_row[:] = s.counters
 
 
+@njit(**JIT)
+def _any_one(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, counters_row):
+    _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, False, 0, 1, out, counters_row)
+
+
+@njit(**JIT)
+def _any_one_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, counters_row):
+    _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, True, 0, 1, out, counters_row)
+
+
 @njit(**PJIT)
-def _any_kernel(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, out, worker_counters):
-    literally(packets)
+def _any_all(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, worker_counters):
     workers = worker_counters.shape[0]
     for w in prange(workers):
-        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w, workers, out, worker_counters[w])
+        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, False, w, workers, out, worker_counters[w])
+
+
+@njit(**PJIT)
+def _any_all_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, out, worker_counters):
+    workers = worker_counters.shape[0]
+    for w in prange(workers):
+        _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, True, w, workers, out, worker_counters[w])
+
+
+#: (packets, one worker) -> the entry point of each query
+_CLOSEST = {(False, True): _closest_one, (True, True): _closest_one_packets,
+            (False, False): _closest_all, (True, False): _closest_all_packets}
+_ANY = {(False, True): _any_one, (True, True): _any_one_packets, (False, False): _any_all, (True, False): _any_all_packets}
 
 
 BAD_NONFINITE = 1
@@ -346,13 +392,10 @@ def intersect_prims(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *,
     out_t = np.empty(n)
     out_p = np.empty(n, np.int64)
     chunk, worker_counters = schedule(n, NSTATS, multiple=LANES)
-    if n:
-        if len(worker_counters) == 1:  # no parallel launch: safe from any thread (core.render._kernels.trace_points)
-            _closest_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, 0, 1,
-                            out_t, out_p, worker_counters[0])
-        else:
-            _closest_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, out_t, out_p,
-                            worker_counters)
+    if n:  # one worker: no parallel launch, so safe from any thread (core.render._kernels.trace_points)
+        one = len(worker_counters) == 1
+        _CLOSEST[packets, one](geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out_t, out_p,
+                               worker_counters[0] if one else worker_counters)
     _add_counters(counters, worker_counters)
     return out_t, out_p
 
@@ -377,10 +420,8 @@ def occluded(scene, accel, origins, directions, tmin=0.0, tmax=np.inf, *, counte
     out = np.zeros(n, np.bool_)
     chunk, worker_counters = schedule(n, NSTATS, multiple=LANES)
     if n:
-        if len(worker_counters) == 1:
-            _any_worker(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, 0, 1, out,
-                        worker_counters[0])
-        else:
-            _any_kernel(geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, packets, out, worker_counters)
+        one = len(worker_counters) == 1
+        _ANY[packets, one](geom, arrays, scene.n_prims, len(arrays.grid_box), o, d, lo, hi, chunk, out,
+                           worker_counters[0] if one else worker_counters)
     _add_counters(counters, worker_counters)
     return out
