@@ -106,7 +106,7 @@ def _finish_time(units, tile_s, threads: int) -> float:
 def simulate_rows(name: str, path: Path, threads: int, tile: int) -> list[str]:
     """Table rows of the simulated schedule (``--simulate``) of one scene."""
     from core import RenderOptions, build_accel, load_scene, num_threads, render_tile, scene_camera, tile_rects
-    from core.bench import BEST_OF, SAMPLINGS
+    from core.bench import BEST_OF, SAMPLINGS, seconds
     from service.executor import work_units
 
     scene = load_scene(path)
@@ -118,14 +118,8 @@ def simulate_rows(name: str, path: Path, threads: int, tile: int) -> list[str]:
         for sampling in SAMPLINGS:
             options = RenderOptions(sampling=sampling)
             render_tile(scene, accel, camera, *rects[0], options)  # compile
-            tile_s = []
-            for rect in rects:
-                took = []
-                for _ in range(BEST_OF):
-                    t0 = time.perf_counter()
-                    render_tile(scene, accel, camera, *rect, options)
-                    took.append(time.perf_counter() - t0)
-                tile_s.append(min(took))
+            tile_s = [min(seconds(lambda r=rect: render_tile(scene, accel, camera, *r, options))[0] for _ in range(BEST_OF))
+                      for rect in rects]
             one, many = work_units(rects, 1), work_units(rects, threads)
             ratio = _finish_time(one, tile_s, 1) / _finish_time(many, tile_s, threads)
             rows.append(f"| {name} {sampling}, {tile}px tiles | {sum(tile_s) * 1e3:.0f} | {len(one)} / {len(many)} | "
