@@ -51,7 +51,7 @@ from numba import njit
 
 from core._jit import JIT
 from core.accel._robust import pad_of
-from core.accel.layout import grid_cells
+from core.accel.layout import cell_bits, grid_cells
 
 MAX_CELLS = 2**26  #: default cap on the voxels of one grid (cell_start alone is 8 bytes a voxel)
 THIN = 0.5  #: an edge shorter than THIN voxel edges is degenerate: one voxel, sized out of Eq. 5
@@ -452,3 +452,5 @@ def check_grid_accel(accel, n_prims: int) -> None:
             raise ValueError(f"invalid grid accel: {message}")
     if accel.grid_cell.shape != (G, 6) or not np.array_equal(accel.grid_cell, grid_cells(accel.grid_box, accel.grid_res)):
         raise ValueError("invalid grid accel: grid_cell must be the voxel edges of grid_box / grid_res and their reciprocals")
+    if accel.cell_bits.shape != ((C + 63) // 64,) or not np.array_equal(accel.cell_bits, cell_bits(accel.cell_start)):
+        raise ValueError("invalid grid accel: cell_bits must mark the voxels of cell_start that list items")

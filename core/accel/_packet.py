@@ -395,6 +395,7 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
     cone = geom.cone
     items = acc.items
     cell_start = acc.cell_start
+    cell_bits = acc.cell_bits
     grid_box = acc.grid_box
     grid_res = acc.grid_res
     cnt = scratch.counters
@@ -568,13 +569,16 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
             if cmask == 0:
                 continue
             new_cell = False
-            cursor = cell_start[cell]
-            end = cell_start[cell + 1]
             nc = _popcount(cmask)
             n_cells += 1
             n_steps += nc
-            if cursor == end:
+            if (cell_bits[cell >> 6] >> (cell & 63)) & 1:
+                cursor = cell_start[cell]
+                end = cell_start[cell + 1]
+            else:  # empty (layout.cell_bits): cell_start untouched
                 n_empty += nc
+                cursor = 0
+                end = 0
 
         # --- The voxel's items from the cursor on.
         descended = False

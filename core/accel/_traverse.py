@@ -35,6 +35,9 @@ Frame layout (row d of the scratch stacks):
   steps left, cell (the voxel's index into ``cell_start``)
 - ``fstack[d]``: tMax x, y, z, tDelta x, y, z, t_lim, voxel entry t
 
+A voxel whose bit in ``cell_bits`` is clear is empty and stepped over
+without reading ``cell_start`` (a table 64 times larger).
+
 Step directions are not stored: they are the signs of the ray's direction
 (0 for a component that is 0.0 or -0.0, which then never steps).  The voxel is
 kept as its cell index, moved by +-1, +-rx or +-rx*ry per step, and as the
@@ -176,6 +179,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     grid_box = acc.grid_box
     grid_res = acc.grid_res
     cell_start = acc.cell_start
+    cell_bits = acc.cell_bits
     items = acc.items
     scratch.ray_id[0] += 1
     stamp = scratch.ray_id[0]
@@ -229,11 +233,14 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     while True:
         # --- Start a voxel: find its item list.
         if cursor < 0:
-            cursor = cell_start[cell]
-            end = cell_start[cell + 1]
             n_steps += 1
-            if cursor == end:
+            if (cell_bits[cell >> 6] >> (cell & 63)) & 1:
+                cursor = cell_start[cell]
+                end = cell_start[cell + 1]
+            else:  # empty: stepped over on its bit, cell_start untouched
                 n_empty += 1
+                cursor = 0
+                end = 0
 
         # --- Test the voxel's items from the cursor on.
         descended = False

@@ -30,6 +30,12 @@ kind does not use are empty arrays):
   - ``grid_level``  int64 (G,): 0 for a local grid (a merged box), k >= 1 for
     a subvoxel grid k levels below its local grid (statistics only).
   - ``cell_start``  int64 (C + 1,): voxel c lists ``items[cell_start[c]:cell_start[c+1]]``.
+  - ``cell_bits``   int64 ((C + 63) // 64,): bit c % 64 of word c // 64 is set
+    when voxel c lists any item, derived from cell_start by ``make_accel``.
+    An empty voxel is stepped over on this bit alone: C / 8 bytes, where
+    cell_start is 8 C, so a ray crossing a large grid's empty space touches
+    a table 64 times smaller (on a 1.6M-triangle teapot 20 of an eye ray's
+    24 voxels are empty, and cell_start is 48 MB).
   - ``items``       int64 (M,): item >= 0 is primitive ``item`` (global index);
     item < 0 is child grid ``-(item + 1)``.  A child grid is listed in every
     parent voxel its box overlaps; a primitive inside a child is listed only in
@@ -81,7 +87,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-FORMAT_VERSION = 2  #: 2: grid_cell
+FORMAT_VERSION = 3  #: 2: grid_cell; 3: cell_bits
 
 KIND_BRUTE = 0
 KIND_GRID = 1
@@ -125,6 +131,7 @@ class AccelArrays(NamedTuple):
     grid_cell: np.ndarray
     grid_level: np.ndarray
     cell_start: np.ndarray
+    cell_bits: np.ndarray
     items: np.ndarray
     node_box: np.ndarray
     node_info: np.ndarray
@@ -185,9 +192,20 @@ def grid_cells(grid_box: np.ndarray, grid_res: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([cs, inv], axis=1), dtype=np.float64)
 
 
+def cell_bits(cell_start: np.ndarray) -> np.ndarray:
+    """``cell_bits`` of the voxels of ``cell_start``: a bit per voxel, set
+    when it lists any item."""
+    full = np.diff(cell_start) > 0
+    words = np.zeros(((len(full) + 63) // 64) * 64, np.uint8)
+    words[:len(full)] = full
+    weights = np.left_shift(np.uint64(1), np.arange(64, dtype=np.uint64))
+    packed = (words.reshape(-1, 64).astype(np.uint64) * weights).sum(axis=1, dtype=np.uint64)
+    return np.ascontiguousarray(packed.view(np.int64))
+
+
 def make_accel(kind: int, **arrays) -> AccelArrays:
     """An AccelArrays with the given fields and empty arrays for the rest
-    (``grid_cell`` is always derived, never given)."""
+    (``grid_cell`` and ``cell_bits`` are always derived, never given)."""
     empty = dict(
         grid_box=np.zeros((0, 6)),
         grid_res=np.zeros((0, 3), np.int64),
@@ -208,4 +226,5 @@ def make_accel(kind: int, **arrays) -> AccelArrays:
         want = np.float64 if name in ("grid_box", "node_box") else np.int64
         fields[name] = np.ascontiguousarray(a, dtype=want)
     fields["grid_cell"] = grid_cells(fields["grid_box"], fields["grid_res"]) if len(fields["grid_res"]) else np.zeros((0, 6))
+    fields["cell_bits"] = cell_bits(fields["cell_start"])
     return AccelArrays(**fields)

@@ -148,7 +148,7 @@ def _check(accel: AccelArrays, n_prims: int) -> None:
         a = getattr(accel, name)
         if a.ndim != 2 or a.shape[1] != width:
             raise CorruptAccel(f"accel field {name!r} has shape {a.shape}, expected (k, {width})")
-    for name in ("grid_cell0", "grid_level", "cell_start", "items", "node_prims"):
+    for name in ("grid_cell0", "grid_level", "cell_start", "cell_bits", "items", "node_prims"):
         if getattr(accel, name).ndim != 1:
             raise CorruptAccel(f"accel field {name!r} must be one-dimensional")
     kind = int(accel.kind[0])

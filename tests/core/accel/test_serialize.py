@@ -126,7 +126,11 @@ def test_consistent_checksum_but_broken_arrays_are_refused(blob):
     def huge_res(h, a):
         a["grid_res"][0] = [10**6, 10**6, 10**6]
 
+    def empty_bit_on_full_voxel(h, a):
+        a["cell_bits"][0] ^= 1  # voxel 0's bit no longer says whether it lists items
+
     for edit, match in (
+        (empty_bit_on_full_voxel, "cell_bits"),
         (item_out_of_range, "items index"),
         (cells_past_items, "cell_start"),
         (bad_dtype, "bad entry|items"),

@@ -290,3 +290,15 @@ def test_empty_scene_misses_everything():
     t, p = intersect_prims(scene, st, o, d)
     assert np.all(p == -1) and np.all(np.isinf(t))
     assert not occluded(scene, st, o, d).any()
+
+
+@pytest.mark.parametrize("n_cells", [0, 1, 63, 64, 65, 200])
+def test_cell_bits_mark_exactly_the_voxels_that_list_items(n_cells):
+    rng = np.random.default_rng(n_cells)
+    counts = rng.integers(0, 3, n_cells) * (rng.random(n_cells) < 0.5)
+    cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    bits = make_accel(KIND_GRID, cell_start=cell_start).cell_bits
+    assert bits.dtype == np.int64 and bits.shape == ((n_cells + 63) // 64,)
+    for c in range(len(bits) * 64):
+        bit = (int(bits[c // 64]) >> (c % 64)) & 1
+        assert bit == (c < n_cells and counts[c] > 0), c
