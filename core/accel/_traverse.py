@@ -269,6 +269,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                     hi = next_up(t_best)
                     t_lim = min(t_lim, t_best)
                 continue
+            # --- A child grid: the paper's cheap test, the slab test, then enter it.
             cg = -it - 1
             if mailbox[n_prims + cg] == stamp:
                 continue

@@ -1,0 +1,35 @@
+"""core.bench.kernel_profile: a real perf sampling run of the eye-ray kernel,
+mapped through the DWARF line table to the kernels' functions and blocks."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from core.bench import kernel_profile
+
+TRAVERSE = Path(kernel_profile.__file__).resolve().parents[1] / "accel" / "_traverse.py"
+
+
+def test_lines_get_their_function_and_labelled_block():
+    blocks = kernel_profile._Blocks(TRAVERSE.parent)
+    lines = TRAVERSE.read_text().splitlines()
+    step = next(i for i, l in enumerate(lines, 1) if "steps_left -= 1" in l)
+    child = next(i for i, l in enumerate(lines, 1) if "ok, c0, c1 = slab(" in l)
+    setup = next(i for i, l in enumerate(lines, 1) if "i = int((p - lo) * inv_cs)" in l)
+    assert blocks.label("_traverse.py", step) == "grid_traverse: Voxel done"
+    assert blocks.label("_traverse.py", child) == "grid_traverse: A child grid"
+    assert blocks.label("_traverse.py", setup) == "_axis_setup"
+    assert blocks.source("_traverse.py", step) == "steps_left -= 1"
+
+
+def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(capsys):
+    assert kernel_profile.main(["tetra:3", "--size", "64", "--seconds", "2", "--top", "10"]) == 0
+    out = capsys.readouterr().out
+    samples, outside = re.search(r"(\d+) samples, ([\d.]+)% outside the kernel", out).groups()
+    assert int(samples) > 1000 and float(outside) < 20  # 2 s at 4 kHz, nearly all in the kernel
+    blocks = dict((label, float(share)) for share, label in re.findall(r"^\| ([\d.]+)% \| ([^|`]+?) \|$", out, re.M))
+    assert blocks["hit_triangle_pre"] > 2 and blocks["grid_traverse: Voxel done"] > 2
+    assert 80 < sum(blocks.values()) <= 100.05
+    listed = re.findall(r"^\| [\d.]+% \| (\w+\.py):(\d+) \|", out, re.M)
+    assert len(listed) == 10 and all(int(line) > 0 for _, line in listed)
