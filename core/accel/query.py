@@ -137,7 +137,9 @@ def _closest_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packet
     literally(packets)
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
-    pk = new_packet(n_prims, n_grids)
+    # The packet's stamp and lane-mask tables only where packets are traced:
+    # on the 1.6M-triangle teapot they cost 11-20 ms a call to allocate.
+    pk = new_packet(n_prims if packets else 0, n_grids if packets else 0)
     es = np.zeros(LANES, np.int64)
     for c in range(w, (n + chunk - 1) // chunk, workers):
         _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), packets, out_t, out_p)
@@ -199,7 +201,9 @@ def _any_worker(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, packets, w
     literally(packets)
     n = o.shape[0]
     s = new_scratch(n_prims, n_grids)
-    pk = new_packet(n_prims, n_grids)
+    # The packet's stamp and lane-mask tables only where packets are traced:
+    # on the 1.6M-triangle teapot they cost 11-20 ms a call to allocate.
+    pk = new_packet(n_prims if packets else 0, n_grids if packets else 0)
     es = np.zeros(LANES, np.int64)
     for c in range(w, (n + chunk - 1) // chunk, workers):
         _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, c * chunk, min(n, (c + 1) * chunk), packets, out)

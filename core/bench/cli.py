@@ -30,7 +30,7 @@ def register(subparsers) -> None:
                         "range: under 5 minutes on 2 cores")
     p.add_argument("--out", default="bench-out", metavar="DIR", help="output folder (default ./bench-out)")
     p.add_argument("--scenes", nargs="+", default=list(SPD_SCENES), metavar="NAME",
-                   help=f"SPD scene names, or generator names (default: {' '.join(SPD_SCENES)})")
+                   help=f"SPD scene names, scene files, generator names, or generator:size such as teapot:160 (default: {' '.join(SPD_SCENES)})")
     p.add_argument("--repeats", type=int, help="timed runs per figure (default 3)")
     p.add_argument("--size", type=int, help=f"primary image side (default {FULL['size']}, quick {QUICK['size']})")
     p.add_argument("--render-size", type=int,

@@ -3,7 +3,8 @@ compiled numba code.
 
     python -m core.bench.kernel_profile SCENE [--query closest|any] [--accel adaptive] [--size 256] [--seconds 10] [--top 25]
 
-SCENE is a scene file (NFF, OBJ, ...) or ``generator:size`` (``teapot:160``).
+SCENE is a scene file (NFF, OBJ, ...), an SPD name, or ``generator:size``
+(``teapot:160``): core.bench.primary.load_bench_scene.
 The rays are the eye rays of the scene's view, ``size`` x ``size`` in tile
 order (core.bench.compare.primary_rays), or for ``--query any`` the shadow
 rays from their hits to every light (core.bench.compare.shadow_rays); one
@@ -47,16 +48,6 @@ FREQUENCY = 4000
 TOOLS = ("perf", "readelf", "objdump")
 
 
-def _load_scene(spec: str):
-    from core.scene.generators import generate
-    from core.scene.io import load_scene
-
-    name, _, size = spec.partition(":")
-    if size and not Path(spec).exists():
-        return generate(name, int(size))
-    return load_scene(spec)
-
-
 def _child(args) -> int:
     """In the child (NUMBA_DEBUGINFO set): write ``out/kernel.o`` and
     ``out/symbols.json``, then repeat the query under perf."""
@@ -68,10 +59,11 @@ def _child(args) -> int:
     from core.accel import query
     from core.accel.factory import build_accel
     from core.bench.compare import primary_rays, shadow_rays
+    from core.bench.primary import load_bench_scene
     from core.render.tiles import num_threads, scene_camera
 
     out = Path(args.out)
-    scene = _load_scene(args.scene)
+    scene, _ = load_bench_scene(args.scene)
     accel = build_accel(scene, args.accel)
     o, d = primary_rays(scene_camera(scene).with_size(args.size, args.size))
     with num_threads(1):
@@ -218,7 +210,7 @@ def report(result: dict, top: int) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m core.bench.kernel_profile", description=__doc__.split("\n\n")[0])
-    ap.add_argument("scene", help="a scene file, or generator:size (teapot:160)")
+    ap.add_argument("scene", help="a scene file, an SPD name, or generator:size (teapot:160)")
     ap.add_argument("--query", choices=("closest", "any"), default="closest", help="eye rays (closest) or shadow rays (any)")
     ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
     ap.add_argument("--size", type=int, default=256, help="eye rays per side (default 256)")

@@ -53,15 +53,21 @@ def spd_dir() -> Path:
 
 
 def load_bench_scene(name: str, *, quick: bool = False):
-    """(scene, source) for an SPD name: the file from ``spd_dir()`` when it
-    exists, else the generated scene; ``source`` says which."""
+    """(scene, source) for a bench scene name: a scene file's path; an SPD
+    name (the file from ``spd_dir()`` when it exists, else the generated
+    scene); ``generator:size`` (``teapot:160``, the 1.6M-triangle teapot); or
+    a generator name.  ``source`` says which."""
+    from core.scene.generators import generate
+    from core.scene.io import load_scene
+
+    if Path(name).is_file():
+        return load_scene(name), name
+    gen, _, size = name.partition(":")
+    if size:
+        return generate(gen, int(size)), f"generated {gen} size {size}"
     path = spd_dir() / f"{name}.nff"
     if path.exists():
-        from core.scene.io import load_scene
-
         return load_scene(path), str(path)
-    from core.scene.generators import generate
-
     gen = GENERATED.get(name, name)
     return generate(gen), f"generated {gen}"
 

@@ -412,3 +412,18 @@ def test_markdown_shows_ours_per_thread_and_embree_as_is():
     assert "| 3.000 (2.700-3.300) |" in adaptive and "| 0/10 |" in adaptive and adaptive.endswith("| 3.00 | 3.00 | 0.30 |")
     assert "| 10.000 (9.000-11.000) |" in next(line for line in md.splitlines() if line.startswith("| embree |"))
     assert "50.0000% of 100 rays" in md
+
+
+def test_bench_scenes_by_file_spd_name_generator_and_size(tmp_path, monkeypatch):
+    import core.bench.primary as primary
+    from core.scene.nff import write_nff
+
+    monkeypatch.setattr(primary, "spd_dir", lambda: tmp_path / "no-spd")
+    small, src = primary.load_bench_scene("teapot:4")
+    assert src == "generated teapot size 4" and small.n_prims == generate("teapot", 4).n_prims
+    default, src = primary.load_bench_scene("teapot")  # no SPD file: the generator's default size
+    assert src == "generated teapot" and default.n_prims == generate("teapot").n_prims > small.n_prims
+    path = tmp_path / "t.nff"
+    write_nff(small, path)
+    loaded, src = primary.load_bench_scene(str(path))
+    assert src == str(path) and loaded.n_prims == small.n_prims
