@@ -195,12 +195,9 @@ def grid_cells(grid_box: np.ndarray, grid_res: np.ndarray) -> np.ndarray:
 def cell_bits(cell_start: np.ndarray) -> np.ndarray:
     """``cell_bits`` of the voxels of ``cell_start``: a bit per voxel, set
     when it lists any item."""
-    full = np.diff(cell_start) > 0
-    words = np.zeros(((len(full) + 63) // 64) * 64, np.uint8)
-    words[:len(full)] = full
-    weights = np.left_shift(np.uint64(1), np.arange(64, dtype=np.uint64))
-    packed = (words.reshape(-1, 64).astype(np.uint64) * weights).sum(axis=1, dtype=np.uint64)
-    return np.ascontiguousarray(packed.view(np.int64))
+    packed = np.packbits(np.diff(cell_start) > 0, bitorder="little")  # voxel c: bit c % 8 of byte c // 8
+    packed = np.concatenate([packed, np.zeros(-len(packed) % 8, np.uint8)])
+    return np.ascontiguousarray(packed.view("<i8"), dtype=np.int64)  # bytes 8w..8w+7 are word w, low byte first
 
 
 def make_accel(kind: int, **arrays) -> AccelArrays:
