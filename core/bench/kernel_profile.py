@@ -95,7 +95,9 @@ def _child(args) -> int:
             run()
             calls += 1
         perf.send_signal(2)
-        perf.wait()
+        if perf.wait() not in (0, -2) or not (out / "perf.data").is_file():
+            raise SystemExit("kernel_profile: perf record could not sample this process (as a user, it needs "
+                             "kernel.perf_event_paranoid <= 1: sysctl kernel.perf_event_paranoid=1)")
     (out / "run.json").write_text(json.dumps({"calls": calls, "rays": len(o) if args.query == "closest" else len(so)}))
     return 0
 
@@ -227,7 +229,8 @@ def main(argv=None) -> int:
         env = dict(os.environ, NUMBA_DEBUGINFO="1", NUMBA_CACHE_DIR=str(Path(tmp) / "numba"))
         child = [sys.executable, "-m", "core.bench.kernel_profile", args.scene, "--query", args.query, "--accel", args.accel,
                  "--size", str(args.size), "--seconds", str(args.seconds), "--out", tmp]
-        subprocess.run(child, env=env, check=True)
+        if subprocess.run(child, env=env).returncode != 0:
+            raise SystemExit("kernel_profile: the profiled query failed (its error is above)")
         result = attribute(Path(tmp), Path(__file__).resolve().parents[1])
         run = json.loads((Path(tmp) / "run.json").read_text())
     print(f"{args.scene}, {args.accel}, {args.query} query: {run['calls']} calls of {run['rays']} rays\n")
