@@ -64,7 +64,7 @@ from core._jit import INLINE, JIT, KERNEL
 from core.accel._bvh_kernels import bvh_traverse
 from core.accel._prims import hit_cone, hit_sphere, hit_triangle_pre, woop_setup
 from core.accel._robust import SPAN_PAD, T_MARGIN, next_up, slab
-from core.accel._traverse import brute_any, brute_closest, grid_traverse
+from core.accel._traverse import brute_any, brute_closest, grid_traverse, voxel_listed
 from core.accel.layout import (
     KIND_BRUTE,
     KIND_GRID,
@@ -572,7 +572,7 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
             nc = _popcount(cmask)
             n_cells += 1
             n_steps += nc
-            if (cell_bits[cell >> 6] >> (cell & 63)) & 1:
+            if voxel_listed(cell_bits, cell):
                 cursor = cell_start[cell]
                 end = cell_start[cell + 1]
             else:  # empty (layout.cell_bits): cell_start untouched

@@ -92,6 +92,13 @@ def _n_prims(geom):
 
 
 @njit(**INLINE)
+def voxel_listed(cell_bits, cell):
+    """True when voxel ``cell`` lists any item: its bit in ``cell_bits``
+    (layout.py), read without touching ``cell_start``."""
+    return (cell_bits[cell >> 6] >> (cell & 63)) & 1 != 0
+
+
+@njit(**INLINE)
 def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
     """DDA set-up on one axis of a grid from ``lo`` with ``r`` voxels of edge
     ``cs`` (reciprocal ``inv_cs``, 0 for a zero edge), at the entry point
@@ -234,7 +241,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         # --- Start a voxel: find its item list.
         if cursor < 0:
             n_steps += 1
-            if (cell_bits[cell >> 6] >> (cell & 63)) & 1:
+            if voxel_listed(cell_bits, cell):
                 cursor = cell_start[cell]
                 end = cell_start[cell + 1]
             else:  # empty: stepped over on its bit, cell_start untouched

@@ -33,6 +33,7 @@ import numpy as np
 
 from core.accel.query import intersect_prims
 from core.bench.timing import median_time, seconds
+from core.errors import AdagridError
 from core.render.camera import eye_rays
 from core.render.options import RenderOptions
 from core.render.tiles import render_image, scene_camera
@@ -64,6 +65,8 @@ def load_bench_scene(name: str, *, quick: bool = False):
         return load_scene(name), name
     gen, _, size = name.partition(":")
     if size:
+        if not size.isdigit():
+            raise AdagridError(f"bench scene {name!r}: give generator:size with a whole size, e.g. teapot:160")
         return generate(gen, int(size)), f"generated {gen} size {size}"
     path = spd_dir() / f"{name}.nff"
     if path.exists():

@@ -22,6 +22,7 @@ from core.bench import compare, report, timing
 from core.bench.embree import compare_hits, compare_occlusion, embree_row, embree_status, rate
 from core.bench.progress import Progress
 from core.bench.scaling import fit_exponent, fits
+from core.errors import AdagridError
 from core.scene.generators import generate
 
 
@@ -427,3 +428,5 @@ def test_bench_scenes_by_file_spd_name_generator_and_size(tmp_path, monkeypatch)
     write_nff(small, path)
     loaded, src = primary.load_bench_scene(str(path))
     assert src == str(path) and loaded.n_prims == small.n_prims
+    with pytest.raises(AdagridError, match="whole size, e.g. teapot:160"):
+        primary.load_bench_scene("teapot:big")
