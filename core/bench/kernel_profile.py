@@ -67,12 +67,13 @@ def _child(args) -> int:
     accel = build_accel(scene, args.accel)
     o, d = primary_rays(scene_camera(scene).with_size(args.size, args.size))
     with num_threads(1):
-        t, _ = query.intersect_prims(scene, accel, o, d)
-        so, sd, smax = shadow_rays(scene, o, d, t)
         if args.query == "closest":
+            rays = len(o)
             run = lambda: query.intersect_prims(scene, accel, o, d)  # noqa: E731
             kernel = query._CLOSEST[False, True]
         else:
+            so, sd, smax = shadow_rays(scene, o, d, query.intersect_prims(scene, accel, o, d)[0])
+            rays = len(so)
             run = lambda: query.occluded(scene, accel, so, sd, 0.0, smax)  # noqa: E731
             kernel = query._ANY[False, True]
         run()  # compile
@@ -83,10 +84,12 @@ def _child(args) -> int:
         symbols = {}
         for name, _, _ in _functions(obj):
             try:
-                symbols[name] = lib.get_pointer_to_function(name)
+                address = lib.get_pointer_to_function(name)
             except Exception:  # a symbol the library does not export
                 continue
-        (out / "symbols.json").write_text(json.dumps({k: v for k, v in symbols.items() if v}))
+            if address:
+                symbols[name] = address
+        (out / "symbols.json").write_text(json.dumps(symbols))
         perf = subprocess.Popen(["perf", "record", "-q", "-e", "cpu-clock", "-F", str(FREQUENCY),
                                  "-p", str(os.getpid()), "-o", str(out / "perf.data")])
         time.sleep(0.5)  # perf attaches
@@ -98,7 +101,7 @@ def _child(args) -> int:
         if perf.wait() not in (0, -2) or not (out / "perf.data").is_file():
             raise SystemExit("kernel_profile: perf record could not sample this process (as a user, it needs "
                              "kernel.perf_event_paranoid <= 1: sysctl kernel.perf_event_paranoid=1)")
-    (out / "run.json").write_text(json.dumps({"calls": calls, "rays": len(o) if args.query == "closest" else len(so)}))
+    (out / "run.json").write_text(json.dumps({"calls": calls, "rays": rays}))
     return 0
 
 
