@@ -27,7 +27,7 @@ lane.  In any-hit mode (``shadow``) a lane stops at its first hit.
 
 Conservative ranges: a lane's t interval in a slice is widened by T_MARGIN
 relative, and its u and v extent by 4 SPAN_PAD of the magnitude of the terms
-of o + t d (the prefilter pad of the scalar traversal), so rounding can only
+of o + t d (core.accel._robust), so rounding can only
 add voxels, never drop one; an extra voxel costs tests, not exactness.
 
 Lanes in SIMD: a slice's lane extents are one branch-free loop over all

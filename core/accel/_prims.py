@@ -98,7 +98,10 @@ def hit_triangle_pre(tri, i, w, tmin, tmax):
     u = cx * by - cy * bx
     v = ax * cy - ay * cx
     w_ = bx * ay - by * ax
-    if (u < 0.0 or v < 0.0 or w_ < 0.0) and (u > 0.0 or v > 0.0 or w_ > 0.0):
+    # Bitwise operators, not `or` / `and`: those short-circuit into up to six
+    # data-dependent branches, this is one.  (Computing t for every test and
+    # selecting it, with no branch at all, measured slower: the division.)
+    if ((u < 0.0) | (v < 0.0) | (w_ < 0.0)) & ((u > 0.0) | (v > 0.0) | (w_ > 0.0)):
         return INF
     det = u + v + w_
     if det == 0.0:
@@ -107,7 +110,7 @@ def hit_triangle_pre(tri, i, w, tmin, tmax):
     bz = sz * bz
     cz = sz * cz
     t = (u * az + v * bz + w_ * cz) / det
-    if t > tmin and t < tmax:
+    if (t > tmin) & (t < tmax):
         return t
     return INF
 

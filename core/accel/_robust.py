@@ -39,9 +39,9 @@ Numerical Algorithms*, Lemma 3.1; pbrt-v4 ``gamma``).
   ``T_MARGIN`` (1e-10) on the voxel-entry / t_lim comparison covers that
   worst case up to about 900 000 steps; a cubic grid of MAX_CELLS = 2**26
   voxels is about 400 across (1e-13 after its 1200 steps).
-  ``SPAN_PAD`` (1e-10) pads the child-grid prefilter's span box by the same
-  relative amount in space, times the terms of o + t d: the t it is made of
-  carry up to ``T_MARGIN`` relative.
+  ``SPAN_PAD`` (1e-10) pads the packet traversal's lane extents
+  (core.accel._packet) by the same relative amount in space, times the terms
+  of o + t d: the t they are made of carry up to ``T_MARGIN`` relative.
 - Boxes (``pad_of``): primitive boxes are rounded (a sphere's centre minus
   its radius may land an ulp inside the surface), and so are the ray points
   and voxel boundaries a traversal computes.  A box is grown by
@@ -83,7 +83,7 @@ ULP_UP = 2.3e-16
 #: the rounding of tMax after a few thousand incremental steps (~1e-13), far
 #: below anything that costs work.
 T_MARGIN = 1e-10
-#: Relative pad of the grid's child-grid prefilter span box (rounding of
+#: Relative pad of a packet lane's extent in a grid slice (rounding of
 #: o + t d, with t carrying up to T_MARGIN).
 SPAN_PAD = 1e-10
 #: Pad per unit of the extent an accel's voxel arithmetic spans.

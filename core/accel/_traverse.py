@@ -16,14 +16,19 @@ Grid hierarchy traversal
 Iterative 3D-DDA (Amanatides & Woo 1987) over the grid at the top of an
 explicit stack of frames.  A voxel's items are tested in list order: a
 primitive once per ray (mailbox ``scratch.mailbox[p] == stamp``); a child grid
-``-(g + 1)`` first by the paper's cheap test (the box spanned by the ray's
-points at the voxel's entry and at min(voxel exit, best hit) against the
-child's box, six comparisons: it only rejects, and a rejected child is not
-mailboxed, since it may be listed in a later voxel the ray reaches), then by an
-exact slab test over [tmin, best hit]; a child that passes is mailboxed, the
-parent's frame is pushed (with the cursor into the voxel's item list) and the
-child is traversed over its whole ray interval; then the parent resumes with
-the voxel's next item.  After a voxel the ray steps to the next one, and the
+``-(g + 1)`` is screened once per ray, where the ray first meets it in a
+voxel's list: the exact slab test over [tmin, best hit] (the paper's
+ray-box cull).  A miss is mailboxed for good (the best hit only shrinks); a
+hit [t0, t1] is entered at once when t0 lies within the voxel (t0 <= voxel exit
+or best hit, plus T_MARGIN relative), else it waits in ``scratch.child_t``
+and a later voxel of the same parent, which lists it too because the ray
+reaches the child's box there, enters it with a comparison.  Entering pushes
+the parent's frame (with the cursor into the voxel's item list) and traverses
+the child over [t0, min(t1, best hit)]; then the parent resumes with the
+voxel's next item.  (Before: a six-comparison prefilter of the ray's segment
+in the voxel against the child's box in every voxel listing it, then the
+slab test: 7.4 screenings a teapot eye ray for 5.1 distinct children.)
+After a voxel the ray steps to the next one, and the
 frame stops once that step leaves the grid or the new voxel starts beyond
 t_lim = min(grid exit, best hit) by more than a rounding margin (the best hit
 lay in the voxel just done; the margin keeps a voxel from being left early).
@@ -53,7 +58,7 @@ from numba import njit
 from core._jit import INLINE, JIT, KERNEL
 from core.accel._bvh_kernels import bvh_traverse
 from core.accel._prims import hit_cone, hit_prim_pre, hit_sphere, hit_triangle_pre, prim_kind, woop_setup
-from core.accel._robust import SPAN_PAD, T_MARGIN, next_up, slab
+from core.accel._robust import T_MARGIN, next_up, slab
 from core.accel.layout import (
     KIND_BVH,
     KIND_GRID,
@@ -79,6 +84,7 @@ def new_scratch(n_prims, n_grids):
     ray of the chunk."""
     return Scratch(
         np.full(n_prims + n_grids, -1, np.int64),
+        np.full((n_grids, 2), INF),
         np.zeros(1, np.int64),
         np.zeros((STACK, 8), np.int64),
         np.zeros((STACK, 8), np.float64),
@@ -105,11 +111,8 @@ def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
     coordinate p = o + t0 d, with ``inv`` = 1 / d: (voxel index, voxels left
     before the index leaves the grid, tMax, tDelta).  An axis that never
     steps (tMax inf) gets r + 1 voxels left."""
-    i = int((p - lo) * inv_cs)  # truncation: below 0 clamps to 0 as floor would
-    if i < 0:
-        i = 0
-    elif i > r - 1:
-        i = r - 1
+    # Truncation: below 0 clamps to 0 as floor would; min/max, not branches.
+    i = min(max(int((p - lo) * inv_cs), 0), r - 1)
     if inv > 0.0 and inv < INF:
         return i, r - 1 - i, t0 + (lo + (i + 1) * cs - p) * inv, cs * inv
     if inv < 0.0 and inv > -INF:
@@ -180,6 +183,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     ns = geom.sph.shape[0]
     n_prims = nt + ns + geom.cone.shape[0]
     mailbox = scratch.mailbox
+    child_t = scratch.child_t
     istack = scratch.istack
     fstack = scratch.fstack
     cnt = scratch.counters
@@ -225,14 +229,6 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     t_lim = t1
     t_vin = t0
     n_entries += 1
-    # Pad of the prefilter's segment box, once per ray: o + t d carries the
-    # rounding of its largest term, which for a ray from far away is |o| or
-    # |t d|, not the (small) result.  Every t of the traversal lies within the
-    # root's [t0, t1], so 3 (|o| + max(|t0|, |t1|) |d|) bounds the terms.
-    tr = max(abs(t0), abs(t1))
-    ex = 3.0 * SPAN_PAD * (abs(ox) + tr * abs(dx))
-    ey = 3.0 * SPAN_PAD * (abs(oy) + tr * abs(dy))
-    ez = 3.0 * SPAN_PAD * (abs(oz) + tr * abs(dz))
     depth = 0
     cursor = -1
     end = -1
@@ -276,30 +272,30 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
                     hi = next_up(t_best)
                     t_lim = min(t_lim, t_best)
                 continue
-            # --- A child grid: the paper's cheap test, the slab test, then enter it.
+            # --- A child grid: screened once per ray, entered in the voxel
+            # where the ray reaches it.
             cg = -it - 1
-            if mailbox[n_prims + cg] == stamp:
-                continue
-            # Cheap prefilter: the ray's segment in this voxel, as a box.
-            ta = max(t_vin, tmin)
             tb = min(tmx, tmy, tmz, t_lim)  # voxel exit or best hit (t_lim <= t_best)
-            ax_ = ox + ta * dx
-            bx_ = ox + tb * dx
-            ay_ = oy + ta * dy
-            by_ = oy + tb * dy
-            az_ = oz + ta * dz
-            bz_ = oz + tb * dz
-            if (
-                min(ax_, bx_) - ex > grid_box[cg, 3]
-                or max(ax_, bx_) + ex < grid_box[cg, 0]
-                or min(ay_, by_) - ey > grid_box[cg, 4]
-                or max(ay_, by_) + ey < grid_box[cg, 1]
-                or min(az_, bz_) - ez > grid_box[cg, 5]
-                or max(az_, bz_) + ez < grid_box[cg, 2]
-            ):
-                continue
-            mailbox[n_prims + cg] = stamp
-            ok, c0, c1 = slab(grid_box, cg, ox, oy, oz, idx, idy, idz, tmin, t_best)
+            if mailbox[n_prims + cg] == stamp:
+                # Screened in an earlier voxel: its interval waits in child_t
+                # (t0 inf once entered or missed).
+                c0 = child_t[cg, 0]
+                if c0 > tb + T_MARGIN * abs(tb):
+                    continue
+                c1 = min(child_t[cg, 1], t_best)
+                ok = c0 <= c1
+            else:
+                mailbox[n_prims + cg] = stamp
+                ok, c0, c1 = slab(grid_box, cg, ox, oy, oz, idx, idy, idz, tmin, t_best)
+                if not ok:
+                    child_t[cg, 0] = INF  # missed (t_best only shrinks)
+                    continue
+                if c0 > tb + T_MARGIN * abs(tb):
+                    # The ray reaches it in a later voxel, which lists it too.
+                    child_t[cg, 0] = c0
+                    child_t[cg, 1] = c1
+                    continue
+            child_t[cg, 0] = INF
             if not ok or depth + 1 >= STACK:
                 continue  # (the builders reject hierarchies deeper than STACK)
             # Push the parent's frame; it resumes at the voxel's next item.
@@ -355,7 +351,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
             tmz += tdz
             done = nz < 0
         steps_left -= 1
-        if not (done or steps_left <= 0 or t_vin > t_lim + T_MARGIN * abs(t_vin)):
+        if not (done | (steps_left <= 0) | (t_vin > t_lim + T_MARGIN * abs(t_vin))):
             cursor = -1
             continue
 

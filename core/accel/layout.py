@@ -51,7 +51,10 @@ Scratch (one per thread-chunk of rays, from ``new_scratch``; kernels allocate
 nothing per ray):
 
 - ``mailbox``   int64 (n_prims + G,): ray stamp that last tested each
-  primitive / entered each grid.
+  primitive / screened each child grid.
+- ``child_t``   float64 (G, 2): the ray interval [t0, t1] of each child grid
+  the ray has screened but not yet entered (valid where ``mailbox`` holds
+  the ray's stamp); t0 inf once it is entered or known missed.
 - ``ray_id``    int64 (1,): the stamp counter, advanced by every query.
 - ``istack``    int64 (STACK, 8) and ``fstack`` float64 (STACK, 8): traversal frames.
 - ``counters``  int64 (NSTATS,): the STAT_* counts below, summed over the
@@ -162,6 +165,7 @@ class Packet(NamedTuple):
 
 class Scratch(NamedTuple):
     mailbox: np.ndarray
+    child_t: np.ndarray
     ray_id: np.ndarray
     istack: np.ndarray
     fstack: np.ndarray

@@ -134,10 +134,10 @@ def test_mailboxing_tests_each_primitive_once_per_ray(two_level):
         assert c[TESTS].sum() <= scene.n_prims
 
 
-def test_child_rejected_by_prefilter_is_not_mailboxed():
+def test_child_reached_in_a_later_voxel_is_entered_there():
     """Root 2x1x1; a child grid listed in both voxels.  The ray's segment in
-    voxel 0 passes above the child's box (prefilter rejects), in voxel 1 it
-    enters it: the child must still be traversed there."""
+    voxel 0 passes above the child's box; it reaches the box in voxel 1: the
+    child, screened in voxel 0 and left waiting, must be traversed there."""
     tri = np.array([[[1.5, 0.0, 0.0], [1.5, 0.1, 0.5], [1.5, 0.0, 1.0]]])  # in the plane x = 1.5
     filler = np.array([[[0.1, 0.9, 0.9], [0.2, 0.9, 0.9], [0.1, 1.0, 1.0]], [[1.9, 0.9, 0.0], [2.0, 0.9, 0.0], [1.9, 1.0, 0.1]]])
     scene = Scene.from_arrays(tri_vertices=np.concatenate([tri, filler]))
@@ -149,6 +149,32 @@ def test_child_rejected_by_prefilter_is_not_mailboxed():
     d = np.array([[1.0, -0.4, 0.0]])  # y = 0.25 at x = 1 (voxel 0 stays above the child), 0.05 at x = 1.5
     t, p = intersect_prims(scene, st, o, d)
     assert p[0] == 0 and t[0] == pytest.approx(2.0)
+    assert_matches_brute(scene, st, o, d)
+
+
+def test_child_waits_for_the_voxel_where_the_ray_reaches_it():
+    """Root 3x1x1 (voxels x in [0, 1], [1, 2], [2, 3]); child grid A (x in
+    [0.4, 2.6], y <= 0.5: listed in all three voxels) and B (x in [0.1, 1.1],
+    y >= 0.5: voxels 0 and 1).  The rays descend in y and reach A's box only
+    at x = 1.2, in voxel 1: A is screened in voxel 0 and waits.  Ray 0 misses
+    B's triangle and enters A once (not again in voxel 2).  Ray 1 hits B's
+    triangle at x = 1.05, before A's box: A is never entered."""
+    a_tri = np.array([[[2.0, 0.0, 0.0], [2.0, 1.0, 0.0], [2.0, 0.0, 1.0]]])  # x = 2, y + z <= 1
+    b_tri = np.array([[[1.05, 0.5, 0.6], [1.05, 1.0, 0.6], [1.05, 0.5, 1.0]]])  # x = 1.05, z >= 0.6
+    filler = np.array([[[2.9, 0.9, 0.9], [3.0, 0.9, 0.9], [2.9, 1.0, 1.0]]])
+    scene = Scene.from_arrays(tri_vertices=np.concatenate([a_tri, b_tri, filler]))
+    root = pad_box([0.0, 0.0, 0.0, 3.0, 1.0, 1.0])
+    a = pad_box([0.4, 0.0, 0.0, 2.6, 0.5, 1.0])
+    b = pad_box([0.1, 0.5, 0.0, 1.1, 1.0, 1.0])
+    st = assemble(scene, [(root, (3, 1, 1), 0, [-2, -3, 2]), (a, (2, 1, 1), 0, [0]), (b, (1, 1, 1), 0, [1])])
+    assert np.diff(st.arrays.cell_start)[:3].tolist() == [2, 2, 2]  # A in every voxel, B in 0 and 1
+    o = np.array([[-1.0, 1.05, 0.3], [-1.0, 1.05, 0.8]])  # y = 1.05 - 0.25 (x + 1): 0.5 at x = 1.2
+    d = np.array([[1.0, -0.25, 0.0], [1.0, -0.25, 0.0]])
+    for i, (prim, t_hit, entries) in enumerate([(0, 3.0, 3), (1, 2.05, 2)]):
+        c = np.zeros(NSTATS, np.int64)
+        t, p = intersect_prims(scene, st, o[i:i + 1], d[i:i + 1], counters=c)
+        assert p[0] == prim and t[0] == pytest.approx(t_hit)
+        assert c[STAT_GRID_ENTRIES] == entries  # ray 0: root, B, A once; ray 1: root, B
     assert_matches_brute(scene, st, o, d)
 
 
