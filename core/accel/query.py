@@ -95,33 +95,42 @@ def _load(pk, es, o, d, tmin, tmax, i, n):
         es[l] = e
 
 
+@njit(**INLINE)
+def _unscaled(t, p, e):
+    """A hit (t, prim) of a ray rescaled by 2^-e (``_scaled``) in the
+    caller's units: (t 2^-e, p), a miss where that overflows."""
+    if p >= 0:
+        t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
+        if math.isinf(t):
+            p = -1  # beyond float64's range: past every finite tmax
+    return t, p
+
+
 @njit(**KERNEL)
 def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t, out_p):
     """Nearest hits of rays i0..i1-1 with Scratch ``s`` and Packet ``pk`` (one
-    chunk of ``_closest_kernel``), LANES consecutive rays at a time: with
-    ``packets``, as one packet where they are coherent
-    (core.accel._packet.coherent), else ray by ray.  A plain function
-    without reference counting, so the traversal inlines into its loop and
-    nothing is counted per ray."""
+    chunk of ``_closest_kernel``): with ``packets``, LANES consecutive rays at
+    a time, as one packet where they are coherent
+    (core.accel._packet.coherent); else ray by ray, straight from the
+    arrays.  A plain function without reference counting, so the traversal
+    inlines into its loop and nothing is counted per ray."""
+    if not packets:
+        for r in range(i0, i1):
+            dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
+            t, p = closest_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
+            out_t[r], out_p[r] = _unscaled(t, p, e)
+        return
     for i in range(i0, i1, LANES):
         n = min(LANES, i1 - i)
         _load(pk, es, o, d, tmin, tmax, i, n)
-        if packets and coherent(pk, n):
+        if coherent(pk, n):
             packet_hits(geom, acc, s, pk, n, False)
         else:
             for l in range(n):
                 pk.t[l], pk.prim[l] = closest_hit(geom, acc, s, pk.o[0, l], pk.o[1, l], pk.o[2, l],
                                                   pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l])
         for l in range(n):
-            t = pk.t[l]
-            p = pk.prim[l]
-            e = es[l]
-            if p >= 0:
-                t = t if e == 0 else (t * 2.0 if e == -1 else math.ldexp(t, -e))
-                if math.isinf(t):
-                    p = -1  # beyond float64's range: past every finite tmax
-            out_t[i + l] = t
-            out_p[i + l] = p
+            out_t[i + l], out_p[i + l] = _unscaled(pk.t[l], pk.prim[l], es[l])
 
 
 @njit(**JIT)
@@ -182,10 +191,15 @@ def _closest_all_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, o
 @njit(**KERNEL)
 def _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out):
     """Any hits of rays i0..i1-1 (as ``_closest_rays``)."""
+    if not packets:
+        for r in range(i0, i1):
+            dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
+            out[r] = any_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
+        return
     for i in range(i0, i1, LANES):
         n = min(LANES, i1 - i)
         _load(pk, es, o, d, tmin, tmax, i, n)
-        if packets and coherent(pk, n):
+        if coherent(pk, n):
             packet_hits(geom, acc, s, pk, n, True)
             for l in range(n):
                 out[i + l] = pk.prim[l] >= 0
