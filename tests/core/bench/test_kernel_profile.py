@@ -16,7 +16,7 @@ def test_lines_get_their_function_and_labelled_block():
     lines = TRAVERSE.read_text().splitlines()
     step = next(i for i, l in enumerate(lines, 1) if "steps_left -= 1" in l)
     child = next(i for i, l in enumerate(lines, 1) if "ok, c0, c1 = slab(" in l)
-    setup = next(i for i, l in enumerate(lines, 1) if "i = int((p - lo) * inv_cs)" in l)
+    setup = next(i for i, l in enumerate(lines, 1) if "int((p - lo) * inv_cs)" in l)
     assert blocks.label("_traverse.py", step) == "grid_traverse: Voxel done"
     assert blocks.label("_traverse.py", child) == "grid_traverse: A child grid"
     assert blocks.label("_traverse.py", setup) == "_axis_setup"
