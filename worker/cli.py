@@ -230,21 +230,36 @@ def _take_over(redis, name: str, every: float, log) -> None:
     """Clear RQ's record of a dead worker of the same name, so that a worker
     restarted under its old ``--name`` after a SIGKILL starts at once (RQ
     refuses a name whose record has no death date, and the record of a killed
-    worker lives for worker_ttl + 60 s).  A record whose heartbeat is fresh
-    belongs to a live worker: then this one stops with a message saying so."""
+    worker lives for worker_ttl + 60 s).
+
+    A record whose heartbeat is fresh may belong to a live worker, or to one
+    killed a moment ago (a supervisor restarts it within a beat).  So this
+    waits, up to STALE_BEATS beats after the record's last stamp: a worker
+    that stamps again meanwhile is alive, and this one stops with a message
+    saying so; a stamp that stays put goes stale, and the name is taken over."""
+    import time
     from datetime import datetime, timezone
 
     from rq import Worker
     from rq.worker_registration import unregister
 
-    old = Worker.find_by_key(f"{Worker.redis_worker_namespace_prefix}{name}", connection=redis)
+    key = f"{Worker.redis_worker_namespace_prefix}{name}"
+    old = Worker.find_by_key(key, connection=redis)
     if old is None or old.death_date is not None:
         return
-    beat = old.last_heartbeat
-    age = None if beat is None else (datetime.now(timezone.utc) - beat).total_seconds()
-    if age is not None and age <= STALE_BEATS * every:  # (the old worker beat as this one does)
-        raise SystemExit(f"adagrid worker: a live worker named {name!r} beat {age:.1f} s ago; "
-                         "give this one another --name, or stop that one first")
+    first = old.last_heartbeat
+    while True:
+        beat = old.last_heartbeat
+        if beat != first:  # (the old worker beats as this one does)
+            raise SystemExit(f"adagrid worker: a live worker named {name!r} is still beating; "
+                             "give this one another --name, or stop that one first")
+        age = None if beat is None else (datetime.now(timezone.utc) - beat).total_seconds()
+        if age is None or age > STALE_BEATS * every:
+            break
+        time.sleep(min(every / 5, STALE_BEATS * every - age + 1e-3))
+        old = Worker.find_by_key(key, connection=redis)
+        if old is None or old.death_date is not None:
+            return
     log.info("taking over the name %r from a worker that stopped beating %s s ago", name,
              "?" if age is None else f"{age:.0f}")
     unregister(old)

@@ -10,6 +10,8 @@ import sys
 import time
 import uuid
 
+import pytest
+
 from tests.worker.conftest import REDIS_URL, RUN_TAG, WORKER_START_S, drop_keys, wait_for
 
 
@@ -64,7 +66,7 @@ def test_a_sigkilled_worker_restarted_under_its_name_takes_over(redis_db):
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         assert wait_for(lambda: _names(redis_db, queue) == {name}, WORKER_START_S, 0.1)
         twin = subprocess.run(cmd + ["--burst"], capture_output=True, text=True, timeout=WORKER_START_S)
-        assert twin.returncode != 0 and "a live worker named" in twin.stderr  # the first still beats
+        assert twin.returncode != 0 and "a live worker named" in twin.stderr  # the first beat again meanwhile
         procs[0].send_signal(signal.SIGKILL)
         procs[0].wait(10)
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
@@ -79,3 +81,52 @@ def test_a_sigkilled_worker_restarted_under_its_name_takes_over(redis_db):
                 p.kill()
                 p.wait(10)
         drop_keys(redis_db, f"rq:*{queue}*", f"rq:worker:{name}*")
+
+
+def test_a_name_whose_record_stopped_beating_a_moment_ago_is_taken_over_once_it_goes_stale(redis_db):
+    """A worker restarted within a beat of its SIGKILL finds a fresh stamp
+    on its old record: it waits for that stamp to go stale and takes the
+    name over, where a record that stamps again meanwhile is refused."""
+    import logging
+    import threading
+
+    from rq import Queue, Worker
+    from rq.utils import utcformat
+
+    from worker.cli import STALE_BEATS, _take_over
+
+    queue = f"takeover-{RUN_TAG}-{uuid.uuid4().hex[:6]}"
+    every = 0.2
+    log = logging.getLogger("test")
+    try:
+        frozen = Worker([Queue(queue, connection=redis_db)], connection=redis_db, name=f"f-{RUN_TAG}")
+        frozen.register_birth()
+        frozen.heartbeat()  # fresh now, and never again: killed
+        t0 = time.monotonic()
+        _take_over(redis_db, frozen.name, every, log)
+        waited = time.monotonic() - t0
+        assert not redis_db.exists(frozen.key)  # taken over
+        assert waited < STALE_BEATS * every + 1.0  # it waited for the stamp to go stale, no longer
+
+        live = Worker([Queue(queue, connection=redis_db)], connection=redis_db, name=f"l-{RUN_TAG}")
+        live.register_birth()
+        live.heartbeat()
+        stop = threading.Event()
+
+        def beat():
+            from datetime import datetime, timezone
+
+            while not stop.wait(every / 2):
+                redis_db.hset(live.key, "last_heartbeat", utcformat(datetime.now(timezone.utc)))
+
+        beating = threading.Thread(target=beat, daemon=True)
+        beating.start()
+        try:
+            with pytest.raises(SystemExit, match="a live worker named"):
+                _take_over(redis_db, live.name, every, log)
+        finally:
+            stop.set()
+            beating.join(5)
+        assert redis_db.exists(live.key)  # left alone
+    finally:
+        drop_keys(redis_db, f"rq:*{queue}*", f"rq:worker:f-{RUN_TAG}*", f"rq:worker:l-{RUN_TAG}*")
