@@ -135,41 +135,30 @@ class Worker:
 
 
 def scene_source(name: str) -> dict:
-    """How a worker gets scene ``name`` (core.bench.primary.load_bench_scene's
-    names): a file path, or a generator and size."""
-    from core.bench.primary import GENERATED, spd_dir
-
-    if Path(name).is_file():
-        return {"path": str(Path(name).resolve()), "generator": None, "size": 0}
-    gen, _, size = name.partition(":")
-    if size:
-        if not size.isdigit():
-            raise AdagridError(f"scene {name!r}: give generator:size with a whole size, e.g. teapot:160")
-        return {"path": None, "generator": gen, "size": int(size)}
-    path = spd_dir() / f"{name}.nff"
-    if path.exists():
-        return {"path": str(path), "generator": None, "size": 0}
+    """How a worker gets scene ``name``: core.bench.primary.bench_scene_source,
+    a file's path made absolute (the workers run elsewhere), a generator
+    checked here, before any worker starts."""
+    from core.bench.primary import bench_scene_source, spd_dir
     from core.scene.generators import GENERATORS
-    gen = GENERATED.get(name, name)
-    if gen not in GENERATORS:
+
+    src = bench_scene_source(name)
+    if src["path"] is not None:
+        return {**src, "path": str(Path(src["path"]).resolve())}
+    if src["generator"] not in GENERATORS:
         raise AdagridError(f"scene {name!r}: not a file, an SPD name under {spd_dir()} or a generator "
                            f"({', '.join(sorted(GENERATORS))})")
-    return {"path": None, "generator": gen, "size": None}
+    return src
 
 
-def _rays(source: dict, size: int, path: Path) -> int:
-    """Write the bench's eye and shadow rays of the scene to ``path`` (.npz); returns the eye rays' count."""
+def _rays(name: str, size: int, path: Path) -> int:
+    """Write the bench's eye and shadow rays of scene ``name`` to ``path`` (.npz); returns the eye rays' count."""
     from core.accel.factory import build_accel
     from core.accel.query import intersect_prims
     from core.bench.compare import primary_rays, shadow_rays
+    from core.bench.primary import load_bench_scene
     from core.render.tiles import scene_camera
 
-    if source["generator"]:
-        from core.scene.generators import generate
-        scene = generate(source["generator"], source["size"])
-    else:
-        from core.scene.io import load_scene
-        scene = load_scene(source["path"])
+    scene = load_bench_scene(name)[0]
     o, d = primary_rays(scene_camera(scene).with_size(size, size))
     t, _ = intersect_prims(scene, build_accel(scene, "adaptive"), o, d)
     so, sd, stmax = shadow_rays(scene, o, d, t)
@@ -190,7 +179,7 @@ def compare(rev: str, scenes, size: int = 384, rounds: int = 7, render: bool = F
         try:
             for name in scenes:
                 source = scene_source(name)
-                n_eye = _rays(source, size, tmp / "rays.npz")
+                n_eye = _rays(name, size, tmp / "rays.npz")
                 got = {}
                 for w in workers:
                     where = w.ask(op="setup", rays=str(tmp / "rays.npz"), answers=str(tmp / f"{w.name}.npz"),

@@ -53,26 +53,36 @@ def spd_dir() -> Path:
     return Path(__file__).resolve().parents[2].parent / "shared" / "spd"
 
 
-def load_bench_scene(name: str, *, quick: bool = False):
-    """(scene, source) for a bench scene name: a scene file's path; an SPD
+def bench_scene_source(name: str) -> dict:
+    """Where bench scene ``name`` comes from: a scene file's path; an SPD
     name (the file from ``spd_dir()`` when it exists, else the generated
     scene); ``generator:size`` (``teapot:160``, the 1.6M-triangle teapot); or
-    a generator name.  ``source`` says which."""
-    from core.scene.generators import generate
-    from core.scene.io import load_scene
-
+    a generator name.  ``{"path": file or None, "generator": name or None,
+    "size": int or None (the generator's default)}``."""
     if Path(name).is_file():
-        return load_scene(name), name
+        return {"path": name, "generator": None, "size": None}
     gen, _, size = name.partition(":")
     if size:
         if not size.isdigit():
             raise AdagridError(f"bench scene {name!r}: give generator:size with a whole size, e.g. teapot:160")
-        return generate(gen, int(size)), f"generated {gen} size {size}"
+        return {"path": None, "generator": gen, "size": int(size)}
     path = spd_dir() / f"{name}.nff"
     if path.exists():
-        return load_scene(path), str(path)
-    gen = GENERATED.get(name, name)
-    return generate(gen), f"generated {gen}"
+        return {"path": str(path), "generator": None, "size": None}
+    return {"path": None, "generator": GENERATED.get(name, name), "size": None}
+
+
+def load_bench_scene(name: str, *, quick: bool = False):
+    """(scene, source) for a bench scene name (``bench_scene_source``);
+    ``source`` says which."""
+    from core.scene.generators import generate
+    from core.scene.io import load_scene
+
+    src = bench_scene_source(name)
+    if src["path"] is not None:
+        return load_scene(src["path"]), src["path"]
+    gen, size = src["generator"], src["size"]
+    return generate(gen, size), f"generated {gen}" + ("" if size is None else f" size {size}")
 
 
 def machine() -> dict:
