@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import JIT
+from core._jit import INLINE, JIT
 from core.accel._merge import half_area
 from core.accel._robust import pad_of
 from core.accel._grid_build import (
@@ -104,7 +104,7 @@ def eq5_resolution(box, n, density, max_cells):
     return res
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def pad_epsilon(box):
     """``_grid_build.pad_epsilon`` for kernels: the binning / bounding pad of
     box (6,), by the one padding rule (``_robust.pad_of``)."""
@@ -133,12 +133,12 @@ def pad(box):
     return out
 
 
-@njit(**JIT)
-def _clip_box(b, clip, out):
-    """out (6,): box b clipped to clip, collapsed onto clip's face where it lies outside."""
+@njit(**INLINE)
+def _clip_box(boxes, r, clip, out):
+    """out (6,): box ``boxes[r]`` clipped to clip, collapsed onto clip's face where it lies outside."""
     for a in range(3):
-        out[a] = min(max(b[a], clip[a]), clip[3 + a])
-        out[3 + a] = max(min(b[3 + a], clip[3 + a]), clip[a])
+        out[a] = min(max(boxes[r, a], clip[a]), clip[3 + a])
+        out[3 + a] = max(min(boxes[r, 3 + a], clip[3 + a]), clip[a])
 
 
 @njit(**JIT)
@@ -162,17 +162,17 @@ def _grow2(a, need):
 # -- steps of voxelize_family -----------------------------------------------------
 
 
-@njit(**JIT)
-def _count_prims(rows, is_prim):
-    """How many of the item rows (one voxel's) are primitives."""
+@njit(**INLINE)
+def _count_prims(rows, a0, a1, is_prim):
+    """How many of the item rows rows[a0:a1] (one voxel's) are primitives."""
     n = 0
-    for r in rows:
-        if is_prim[r]:
+    for t in range(a0, a1):
+        if is_prim[rows[t]]:
             n += 1
     return n
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _binned_voxel(g_box, g_res, c, clip):
     """clip (6,): voxel c (layout order) of the grid g_box (6,), g_res (3,) as
     binning saw it: widened by this grid's pad, so a primitive listed there for
@@ -187,46 +187,46 @@ def _binned_voxel(g_box, g_res, c, clip):
         clip[3 + a] = (g_box[a] + (i + 1) * w if i + 1 < g_res[a] else g_box[3 + a]) + geps
 
 
-@njit(**JIT)
-def _pick_members(rows, ibox, is_prim, clip, big_item, max_objects, nprim, member, cb):
-    """member[t] for the voxel's item rows: whether rows[t] goes into its
+@njit(**INLINE)
+def _pick_members(rows, a0, a1, ibox, is_prim, clip, big_item, max_objects, nprim, member, cb):
+    """member[t - a0] for the voxel's item rows rows[a0:a1]: whether rows[t] goes into its
     subvoxel grid.  Every primitive, or with big_item > 0 only the small ones
     (box clipped to the voxel clip within big_item times its half area) when
     more than max_objects of those remain.  Returns how many members; cb (6,)
     is scratch."""
     big_lim = big_item * half_area(clip)
     nsmall = 0
-    for t in range(rows.shape[0]):
-        member[t] = False
+    for t in range(a0, a1):
+        member[t - a0] = False
         if is_prim[rows[t]]:
-            _clip_box(ibox[rows[t]], clip, cb)
-            member[t] = not (big_item > 0.0 and half_area(cb) > big_lim)
-            if member[t]:
+            _clip_box(ibox, rows[t], clip, cb)
+            member[t - a0] = not (big_item > 0.0 and half_area(cb) > big_lim)
+            if member[t - a0]:
                 nsmall += 1
     if nsmall <= max_objects:
-        for t in range(rows.shape[0]):
-            member[t] = is_prim[rows[t]]
+        for t in range(a0, a1):
+            member[t - a0] = is_prim[rows[t]]
         nsmall = nprim
     return nsmall
 
 
-@njit(**JIT)
-def _members_box(rows, ibox, member, clip, cb, sbox):
-    """sbox (6,): the bounding box of the members' boxes clipped to the voxel clip."""
+@njit(**INLINE)
+def _members_box(rows, a0, a1, ibox, member, clip, cb, sbox):
+    """sbox (6,): the bounding box of the members' (rows[a0:a1]) boxes clipped to the voxel clip."""
     for a in range(3):
         sbox[a] = np.inf
         sbox[3 + a] = -np.inf
-    for t in range(rows.shape[0]):
-        if member[t]:
-            _clip_box(ibox[rows[t]], clip, cb)
+    for t in range(a0, a1):
+        if member[t - a0]:
+            _clip_box(ibox, rows[t], clip, cb)
             for a in range(3):
                 sbox[a] = min(sbox[a], cb[a])
                 sbox[3 + a] = max(sbox[3 + a], cb[3 + a])
 
 
 @njit(**JIT)
-def _plan_subgrid(rows, ibox, member, nsmall, sbox, density, cells_left):
-    """The subvoxel grid over a voxel's nsmall members, before the budgets
+def _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox, density, cells_left):
+    """The subvoxel grid over a voxel's (rows[a0:a1]) nsmall members, before the budgets
     decide whether it is made: (its box sb (6,), padded like every grid box, so
     it may poke out of the voxel by that pad; voxels per axis sres int64 (3,),
     Eq. 5 within cells_left, coarsened to MAX_REFS_PER_ITEM references per
@@ -240,8 +240,8 @@ def _plan_subgrid(rows, ibox, member, nsmall, sbox, density, cells_left):
         sres = eq5_resolution(sb, nsmall, density, cells_left)
     vrows = np.empty(nsmall, np.int64)
     p = 0
-    for t in range(rows.shape[0]):
-        if member[t]:
+    for t in range(a0, a1):
+        if member[t - a0]:
             vrows[p] = rows[t]
             p += 1
     vbox = ibox[vrows]
@@ -348,12 +348,12 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
             a1 = cstart[c + 1]
             sub = -1  # the queue entry of the voxel's subvoxel grid, once made
             nsmall = 0
-            nprim = _count_prims(rows[a0:a1], is_prim)
+            nprim = _count_prims(rows, a0, a1, is_prim)
             if lev < max_levels and nprim > max_objects:
                 _binned_voxel(g_box, g_res, c, clip)
-                nsmall = _pick_members(rows[a0:a1], ibox, is_prim, clip, big_item, max_objects, nprim, member, cb)
-                _members_box(rows[a0:a1], ibox, member, clip, cb, sbox)
-                sb, sres, vrows, sc, srefs, slack = _plan_subgrid(rows[a0:a1], ibox, member, nsmall, sbox,
+                nsmall = _pick_members(rows, a0, a1, ibox, is_prim, clip, big_item, max_objects, nprim, member, cb)
+                _members_box(rows, a0, a1, ibox, member, clip, cb, sbox)
+                sb, sres, vrows, sc, srefs, slack = _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox,
                                                                   density, cell_budget - used)
                 margin = min(margin, slack)
                 if sc > 1 and used + sc <= cell_budget and ref_used + srefs <= ref_budget:

@@ -49,7 +49,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import JIT
+from core._jit import INLINE, JIT
 from core.accel._robust import pad_of
 from core.accel.layout import cell_bits, grid_cells
 
@@ -139,7 +139,7 @@ def grid_resolution(box, n_items: int, density: float = 1.0, max_cells: int = MA
     return (res[0], res[1], res[2])
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _axis_range(blo, bhi, lo, hi, r):
     """Voxel index range [i0, i1] on one axis of a grid over [lo, hi] with r
     voxels for an item spanning [blo, bhi] (already padded):
@@ -159,7 +159,7 @@ def _axis_range(blo, bhi, lo, hi, r):
 SHAPE_SLACK = 1e-10  #: relative slack of the shape tests (their rounding is ~1e-15)
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _axis_sep(p0, p1, p2, r):
     """Whether projections p0..p2 of a triangle's vertices lie beyond the
     box's radius r on one side (a separating axis), with the shape slack."""
@@ -169,7 +169,7 @@ def _axis_sep(p0, p1, p2, r):
     return pmin > r + slack or pmax < -r - slack
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _tri_overlaps(tri, p, lo0, lo1, lo2, hi0, hi1, hi2):
     """Triangle ``tri[p]`` (3, 3) against the box [lo, hi]: False only when a
     separating axis exists (triangle normal or edge x box axis; the box's own
@@ -211,7 +211,7 @@ def _tri_overlaps(tri, p, lo0, lo1, lo2, hi0, hi1, hi2):
     return True
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _sphere_overlaps(sph, s, lo0, lo1, lo2, hi0, hi1, hi2):
     """Sphere surface ``sph[s]`` (centre, radius) against the box [lo, hi]:
     the box's nearest point lies within the radius and its farthest beyond it."""
@@ -229,7 +229,7 @@ def _sphere_overlaps(sph, s, lo0, lo1, lo2, hi0, hi1, hi2):
     return near <= r2 * (1.0 + SHAPE_SLACK) and far >= r2 * (1.0 - SHAPE_SLACK)
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _cone_overlaps(cone, c, lo0, lo1, lo2, hi0, hi1, hi2):
     """Cone ``cone[c]`` (base, radius, apex, radius) against the box [lo, hi]:
     whether its axis segment meets the box grown by the larger radius on every
@@ -260,31 +260,31 @@ def _cone_overlaps(cone, c, lo0, lo1, lo2, hi0, hi1, hi2):
     return True
 
 
-@njit(**JIT)
-def _item_ranges(boxes, i, grid_box, res, eps, rng):
-    """Voxel ranges of item box i into rng (6,): (inside, spans), spans the
-    number of axes on which the range holds more than one voxel."""
+@njit(**INLINE)
+def _item_ranges(boxes, i, grid_box, res, eps, rng, r):
+    """Voxel ranges of item box i into row r of rng (k, 6): (inside, spans),
+    spans the number of axes on which the range holds more than one voxel."""
     spans = 0
     for a in range(3):
         inside, i0, i1 = _axis_range(boxes[i, a] - eps, boxes[i, a + 3] + eps,
                                      grid_box[a], grid_box[a + 3], res[a])
         if not inside:
             return False, 0
-        rng[a] = i0
-        rng[a + 3] = i1
+        rng[r, a] = i0
+        rng[r, a + 3] = i1
         if i1 > i0:
             spans += 1
     return True, spans
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _voxel_side(grid_box, res, w, a, i, eps):
     """(lo, hi) of voxel i on axis a of a grid with voxel edge w, padded by eps."""
     hi = grid_box[a] + (i + 1) * w if i + 1 < res[a] else grid_box[a + 3]
     return grid_box[a] + i * w - eps, hi + eps
 
 
-@njit(**JIT)
+@njit(**INLINE)
 def _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz):
     """Whether item i's shape reaches voxel (ix, iy, iz) padded by eps (see
     the module doc; items without a shape test: always); cw: the voxel edges."""
@@ -309,12 +309,12 @@ def count_refs(boxes, grid_box, rx, ry, rz, eps):
     by their boxes alone, in O(k): an upper bound of what ``_fill_kernel``
     makes (shapes list fewer), so the caps below bound its shape tests too."""
     res = (rx, ry, rz)
-    rng = np.empty(6, np.int64)
+    rng = np.empty((1, 6), np.int64)
     total = 0
     for i in range(boxes.shape[0]):
-        inside, _ = _item_ranges(boxes, i, grid_box, res, eps, rng)
+        inside, _ = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
         if inside:
-            total += (rng[3] - rng[0] + 1) * (rng[4] - rng[1] + 1) * (rng[5] - rng[2] + 1)
+            total += (rng[0, 3] - rng[0, 0] + 1) * (rng[0, 4] - rng[0, 1] + 1) * (rng[0, 5] - rng[0, 2] + 1)
     return total
 
 
@@ -348,7 +348,7 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     counts = np.zeros(rx * ry * rz + 1, np.int64)
     one = np.uint64(1)
     for i in range(k):
-        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, ranges[i])
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, ranges, i)
         if not inside:
             for a in range(3):
                 ranges[i, a] = 1
