@@ -9,8 +9,10 @@ ids, and every array, come out in one deterministic order.  For a crowded
 voxel, ``voxelize_family`` runs the steps below it in turn: the voxel as
 binning saw it (``_binned_voxel``), the primitives that go down
 (``_pick_members``), their box (``_members_box``), the subvoxel grid they
-would get (``_plan_subgrid``), and, within the budgets, its place in the queue
-(``_enqueue``).
+would get (``_plan_subgrid``, written straight into the next queue slot), and,
+within the budgets, its place in the queue.  The queue is grown once per grid,
+before its voxels (``_reserve``), so the voxel loop assigns no array: numba then
+adds no reference counting to it.
 """
 
 from __future__ import annotations
@@ -225,49 +227,40 @@ def _members_box(rows, a0, a1, ibox, member, clip, cb, sbox):
 
 
 @njit(**JIT)
-def _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox, density, cells_left):
+def _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox, density, cells_left, sb, sres, vrows, vbox):
     """The subvoxel grid over a voxel's (rows[a0:a1]) nsmall members, before the budgets
-    decide whether it is made: (its box sb (6,), padded like every grid box, so
-    it may poke out of the voxel by that pad; voxels per axis sres int64 (3,),
-    Eq. 5 within cells_left, coarsened to MAX_REFS_PER_ITEM references per
-    member; its member rows vrows int64 (nsmall,); its voxel count; its
-    references, 0 for a single voxel; cells_left less its Eq. 5 voxels
-    uncapped: negative where cells_left decided them)."""
-    sb = pad(sbox)
-    sres = eq5_resolution(sb, nsmall, density, UNCAPPED)
-    slack = cells_left - sres[0] * sres[1] * sres[2]
+    decide whether it is made, written to sb (6,): its box, padded like every
+    grid box, so it may poke out of the voxel by that pad; sres int64 (3,): its
+    voxels per axis, Eq. 5 within cells_left, coarsened to MAX_REFS_PER_ITEM
+    references per member; vrows int64 (>= nsmall,): its member rows.  vbox
+    (>= nsmall, 6) is scratch.  Returns (its voxel count, its references, 0 for
+    a single voxel, cells_left less its Eq. 5 voxels uncapped: negative where
+    cells_left decided them)."""
+    sb[:] = pad(sbox)
+    res = eq5_resolution(sb, nsmall, density, UNCAPPED)
+    slack = cells_left - res[0] * res[1] * res[2]
     if slack < 0:
-        sres = eq5_resolution(sb, nsmall, density, cells_left)
-    vrows = np.empty(nsmall, np.int64)
+        res = eq5_resolution(sb, nsmall, density, cells_left)
     p = 0
     for t in range(a0, a1):
         if member[t - a0]:
             vrows[p] = rows[t]
+            vbox[p] = ibox[rows[t]]
             p += 1
-    vbox = ibox[vrows]
     veps = pad_epsilon(sb)
-    sres[0], sres[1], sres[2] = fit_refs(vbox, sb, sres[0], sres[1], sres[2], veps, MAX_REFS_PER_ITEM * nsmall)
-    sc = sres[0] * sres[1] * sres[2]
-    srefs = count_refs(vbox, sb, sres[0], sres[1], sres[2], veps) if sc > 1 else 0
-    return sb, sres, vrows, sc, srefs, slack
+    rx, ry, rz = fit_refs(vbox[:nsmall], sb, res[0], res[1], res[2], veps, MAX_REFS_PER_ITEM * nsmall)
+    sres[0], sres[1], sres[2] = rx, ry, rz
+    sc = rx * ry * rz
+    srefs = count_refs(vbox[:nsmall], sb, rx, ry, rz, veps) if sc > 1 else 0
+    return sc, srefs, slack
 
 
 @njit(**JIT)
-def _enqueue(qbox, qres, qlev, qstart, qitems, nq, box, res, level, rows):
-    """Append grid nq (box (6,), res int64 (3,), level, the item rows it bins)
-    to the queue of voxelize_family, growing its arrays; returns them."""
-    n = rows.shape[0]
-    qbox = _grow2(qbox, nq + 1)
-    qres = _grow2(qres, nq + 1)
-    qlev = _grow(qlev, nq + 1)
-    qstart = _grow(qstart, nq + 2)
-    qitems = _grow(qitems, qstart[nq] + n)
-    qbox[nq] = box
-    qres[nq] = res
-    qlev[nq] = level
-    qitems[qstart[nq]:qstart[nq] + n] = rows
-    qstart[nq + 1] = qstart[nq] + n
-    return qbox, qres, qlev, qstart, qitems
+def _reserve(qbox, qres, qlev, qstart, qitems, nq, grids, nrows):
+    """The queue of voxelize_family (nq grids) grown to take ``grids`` more
+    grids binning ``nrows`` more item rows; returns its arrays."""
+    return (_grow2(qbox, nq + grids), _grow2(qres, nq + grids), _grow(qlev, nq + grids),
+            _grow(qstart, nq + grids + 1), _grow(qitems, qstart[nq] + nrows))
 
 
 @njit(**JIT)
@@ -306,14 +299,14 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
     """
     k = ibox.shape[0]
     # Queue of grids: box, res, level, and the item rows each one bins.
-    qbox = np.empty((8, 6))
-    qres = np.empty((8, 3), np.int64)
-    qlev = np.empty(8, np.int64)
-    qstart = np.empty(9, np.int64)
-    qitems = np.empty(max(k, 8), np.int64)
-    qstart[0] = 0
-    qbox, qres, qlev, qstart, qitems = _enqueue(qbox, qres, qlev, qstart, qitems, 0, gbox, res, 0,
-                                                np.arange(k))
+    qbox = np.empty((1, 6))
+    qbox[0] = gbox
+    qres = np.empty((1, 3), np.int64)
+    qres[0] = res
+    qlev = np.zeros(1, np.int64)
+    qstart = np.zeros(2, np.int64)
+    qstart[1] = k
+    qitems = np.arange(k)
     nq = 1
     used = res[0] * res[1] * res[2]
     counts = np.empty(max(used, 8), np.int64)
@@ -327,6 +320,7 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
     sbox = np.empty(6)
     cb = np.empty(6)
     member = np.empty(max(k, 1), np.bool_)  # a voxel lists each item row at most once
+    vbox = np.empty((max(k, 1), 6))
     qi = 0
     while qi < nq:
         g_box = qbox[qi].copy()
@@ -342,7 +336,16 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
             ref_used += cstart[nc]  # subvoxel grids count theirs when made
         counts = _grow(counts, ncell + nc)
         items = _grow(items, nitem + cstart[nc])
-        # Emit each voxel, or a subvoxel grid in its place.
+        if lev < max_levels:  # room for a subvoxel grid in every crowded voxel
+            crowded = 0
+            crowded_rows = 0
+            for c in range(nc):
+                nprim = _count_prims(rows, cstart[c], cstart[c + 1], is_prim)
+                if nprim > max_objects:
+                    crowded += 1
+                    crowded_rows += nprim
+            qbox, qres, qlev, qstart, qitems = _reserve(qbox, qres, qlev, qstart, qitems, nq, crowded, crowded_rows)
+        # Emit each voxel, or a subvoxel grid in its place (queue slot nq).
         for c in range(nc):
             a0 = cstart[c]
             a1 = cstart[c + 1]
@@ -353,14 +356,15 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
                 _binned_voxel(g_box, g_res, c, clip)
                 nsmall = _pick_members(rows, a0, a1, ibox, is_prim, clip, big_item, max_objects, nprim, member, cb)
                 _members_box(rows, a0, a1, ibox, member, clip, cb, sbox)
-                sb, sres, vrows, sc, srefs, slack = _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox,
-                                                                  density, cell_budget - used)
+                q0 = qstart[nq]
+                sc, srefs, slack = _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox, density,
+                                                 cell_budget - used, qbox[nq], qres[nq], qitems[q0:], vbox)
                 margin = min(margin, slack)
                 if sc > 1 and used + sc <= cell_budget and ref_used + srefs <= ref_budget:
                     ref_used += srefs
                     used += sc
-                    qbox, qres, qlev, qstart, qitems = _enqueue(qbox, qres, qlev, qstart, qitems, nq, sb, sres,
-                                                                lev + 1, vrows)
+                    qlev[nq] = lev + 1
+                    qstart[nq + 1] = q0 + nsmall
                     sub = nq
                     nq += 1
             if sub < 0:
