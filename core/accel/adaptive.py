@@ -404,9 +404,9 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
                 fam, again = None, again + 1
             if fam is None:
                 fam = family(g, left)
-            its = fam.items
+            its = fam.items  # the family's own array: renumbered in place
             if n_sub:
-                its = np.where(its <= -(n_local + 1), its - n_sub, its)
+                its[its <= -(n_local + 1)] -= n_sub
             nc0 = int(np.prod(fam.res[0]))
             ni0 = int(fam.counts[:nc0].sum())
             loc.append((fam.box[:1], fam.res[:1], fam.level[:1], fam.counts[:nc0], its[:ni0]))
@@ -416,20 +416,30 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
+    # Joined without a copy more than each array needs (fresh memory is the
+    # costliest part of this step).
     parts = loc + sub
-    grid_box = np.concatenate([p[0] for p in parts])
-    grid_res = np.concatenate([p[1] for p in parts]).astype(np.int64)
-    grid_level = np.concatenate([p[2] for p in parts]).astype(np.int64)
-    counts = np.concatenate([p[3] for p in parts]).astype(np.int64)
-    items = np.concatenate([p[4] for p in parts]).astype(np.int64)
-    ncells = np.prod(grid_res, axis=1)
-    grid_cell0 = np.concatenate([[0], np.cumsum(ncells)[:-1]]).astype(np.int64)
-    cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    grid_box, grid_res, grid_level, items = (np.concatenate([p[f] for p in parts]) for f in (0, 1, 2, 4))
+    grid_cell0 = _offsets([np.prod(p[1], axis=1) for p in parts])[:-1]
+    cell_start = _offsets([p[3] for p in parts])
     accel = make_accel(
         KIND_GRID, grid_box=grid_box, grid_res=grid_res, grid_cell0=grid_cell0,
         grid_level=grid_level, cell_start=cell_start, items=items,
     )
     return accel, n_sub, again
+
+
+def _offsets(chunks) -> np.ndarray:
+    """int64 (n + 1,): 0 then the running sum of the chunks' counts, the chunks
+    taken in order as one array of n, which is never made."""
+    out = np.empty(sum(len(c) for c in chunks) + 1, np.int64)
+    out[0] = 0
+    at = 1
+    for c in chunks:
+        np.cumsum(c, out=out[at:at + len(c)])
+        out[at:at + len(c)] += out[at - 1]
+        at += len(c)
+    return out
 
 
 class _Family(NamedTuple):
