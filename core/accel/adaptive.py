@@ -365,8 +365,8 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
     def family(g: int, left: int) -> _Family:
         prims = by_grid[prim_start[g]:prim_start[g + 1]]
         kids = child_order[child_start[g]:child_start[g + 1]]
-        ibox = np.ascontiguousarray(np.concatenate([bounds[prims], boxes[kids]]))
-        icode = np.concatenate([prims, -(kids + 1)]).astype(np.int64)
+        ibox = np.concatenate([bounds[prims], boxes[kids]])
+        icode = np.concatenate([prims, -(kids + 1)]).astype(np.int64, copy=False)
         is_prim = np.zeros(len(icode), np.bool_)
         is_prim[: len(prims)] = True
         full = grid_resolution(boxes[g], len(icode), density, _ag.UNCAPPED)
