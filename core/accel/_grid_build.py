@@ -338,28 +338,26 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     """Two-pass CSR binning: count, prefix sum, fill (items ascending per
     voxel).  Items whose shape is tested (``_reaches``) keep the outcome for
     up to 64 voxels of their box as bits for the second pass; larger ones
-    are tested again (storing every pair would double the build's memory)."""
+    are tested again (storing every pair would double the build's memory).
+    The second pass works each item's voxel range out again rather than
+    keeping it: fresh memory costs more than the arithmetic."""
     k = boxes.shape[0]
     res = (rx, ry, rz)
     cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
-    ranges = np.empty((k, 6), np.int64)
-    tested = np.zeros(k, np.bool_)
+    rng = np.empty((1, 6), np.int64)
     bits = np.zeros(k, np.uint64)
     counts = np.zeros(rx * ry * rz + 1, np.int64)
     one = np.uint64(1)
     for i in range(k):
-        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, ranges, i)
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
         if not inside:
-            for a in range(3):
-                ranges[i, a] = 1
-                ranges[i, a + 3] = 0  # an empty range on every axis
             continue
-        tested[i] = spans >= 2
+        tested = spans >= 2
         j = 0
-        for iz in range(ranges[i, 2], ranges[i, 5] + 1):
-            for iy in range(ranges[i, 1], ranges[i, 4] + 1):
-                for ix in range(ranges[i, 0], ranges[i, 3] + 1):
-                    if tested[i]:
+        for iz in range(rng[0, 2], rng[0, 5] + 1):
+            for iy in range(rng[0, 1], rng[0, 4] + 1):
+                for ix in range(rng[0, 0], rng[0, 3] + 1):
+                    if tested:
                         keep = _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz)
                         if keep and j < 64:
                             bits[i] |= one << np.uint64(j)
@@ -372,11 +370,15 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     cursor = counts[:-1].copy()
     items = np.empty(counts[-1], np.int64)
     for i in range(k):
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
+        if not inside:
+            continue
+        tested = spans >= 2
         j = 0
-        for iz in range(ranges[i, 2], ranges[i, 5] + 1):
-            for iy in range(ranges[i, 1], ranges[i, 4] + 1):
-                for ix in range(ranges[i, 0], ranges[i, 3] + 1):
-                    if tested[i]:
+        for iz in range(rng[0, 2], rng[0, 5] + 1):
+            for iy in range(rng[0, 1], rng[0, 4] + 1):
+                for ix in range(rng[0, 0], rng[0, 3] + 1):
+                    if tested:
                         if j < 64:
                             keep = (bits[i] >> np.uint64(j)) & one != 0
                         else:
