@@ -150,11 +150,10 @@ def merge_pass(best, ratio, box, area, count, f, amax, by_density):
 
     Returns (merges, remap int64 (k,) old box -> new box, new box (k', 6),
     new area (k',), new count (k',)).  Surviving boxes keep their relative order.
+    box, area and count are worked on in place (their rows of merged-away
+    boxes are left stale): pass arrays the caller owns.
     """
     k = best.shape[0]
-    box = box.copy()
-    area = area.copy()
-    count = count.copy()
     root = np.arange(k)
     edges = np.argsort(ratio, kind="mergesort")
     merges = 0

@@ -304,8 +304,8 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
     box float64 (k, 6), count int64 (k,): boxes and their primitive counts.
     Returns (box (k', 6), count (k',), remap int64 (k,) old -> new, passes).
     """
-    box = np.ascontiguousarray(box, dtype=np.float64)
-    count = np.ascontiguousarray(count, dtype=np.int64)
+    box = np.array(box, dtype=np.float64, order="C")  # merge_pass works on its own copies in place
+    count = np.array(count, dtype=np.int64, order="C")
     root = np.ascontiguousarray(root, dtype=np.float64)
     remap = np.arange(len(box), dtype=np.int64)
     area = _merge.half_areas(box)
@@ -313,7 +313,7 @@ def merge_boxes(box, count, root, f, amax, radius=_merge.MERGE_RADIUS, by_densit
     passes = 0
     while len(box) > 1:
         stop_if(cancelled, "the adaptive grids' box merging")
-        order = np.argsort(_merge.morton_codes(box, root), kind="stable").astype(np.int64)
+        order = np.argsort(_merge.morton_codes(box, root), kind="stable").astype(np.int64, copy=False)
         best, ratio = _merge.best_neighbours(order, box, area, count, radius, float(f), float(amax), dens)
         merges, step, box, area, count = _merge.merge_pass(best, ratio, box, area, count, float(f), float(amax), dens)
         passes += 1
