@@ -1,8 +1,8 @@
 """An old tree against this one: the query kernels' time per ray (and
-optionally whole renders) at a git revision against the working tree's, on
-the same rays, in interleaved rounds.
+optionally whole renders and the adaptive build) at a git revision against
+the working tree's, on the same rays, in interleaved rounds.
 
-    python -m core.bench.ab REV [--scenes teapot tetra gears] [--size 384] [--rounds 7] [--render]
+    python -m core.bench.ab REV [--scenes teapot tetra gears] [--size 384] [--rounds 7] [--render] [--build]
 
 REV's ``core`` folder is exported (``git archive``) into a temporary folder.
 Two worker processes, one per tree, each import their own ``core`` and take
@@ -77,7 +77,9 @@ for line in sys.stdin:
         s = state
         what = cmd["what"]
         t0 = time.perf_counter()
-        if what == "eye":
+        if what == "build":
+            build_accel(s["scene"], "adaptive")
+        elif what == "eye":
             intersect_prims(s["scene"], s["accel"], s["o"], s["d"])
         elif what == "shadow":
             occluded(s["scene"], s["accel"], s["so"], s["sd"], 0.0, s["stmax"])
@@ -166,9 +168,11 @@ def _rays(name: str, size: int, path: Path) -> int:
     return len(o)
 
 
-def compare(rev: str, scenes, size: int = 384, rounds: int = 7, render: bool = False) -> list[dict]:
-    """One row per scene: per measure (eye, shadow, render) each tree's
-    fastest seconds per ray (per render) and the speed-up old / new."""
+def compare(rev: str, scenes, size: int = 384, rounds: int = 7, render: bool = False,
+            build: bool = False) -> list[dict]:
+    """One row per scene: per measure (eye, shadow, render, build) each tree's
+    fastest seconds per ray (per render, per build: adaptive grids, that
+    tree's defaults, one thread) and the speed-up old / new."""
     rows = []
     with tempfile.TemporaryDirectory(prefix="adagrid-ab-") as tmp:
         tmp = Path(tmp)
@@ -195,13 +199,13 @@ def compare(rev: str, scenes, size: int = 384, rounds: int = 7, render: bool = F
                         raise AdagridError(f"{name}: the two trees' answers differ ({key}); "
                                            "the comparison is only of equal answers")
                 n_shadow = len(a["occ"])
-                measures = ("eye", "shadow") + (("render",) if render else ())
+                measures = ("eye", "shadow") + (("render",) if render else ()) + (("build",) if build else ())
                 best = {(w.name, m): math.inf for w in workers for m in measures}
                 for r in range(rounds):
                     for m in measures:
                         for w in (workers if r % 2 == 0 else workers[::-1]):
                             best[(w.name, m)] = min(best[(w.name, m)], w.ask(op="time", what=m)["s"])
-                count = {"eye": n_eye, "shadow": max(1, n_shadow), "render": 1}
+                count = {"eye": n_eye, "shadow": max(1, n_shadow), "render": 1, "build": 1}
                 row = {"scene": name}
                 for m in measures:
                     old, new = best[("old", m)] / count[m], best[("new", m)] / count[m]
@@ -215,13 +219,13 @@ def compare(rev: str, scenes, size: int = 384, rounds: int = 7, render: bool = F
 
 def table(rev: str, rows: list[dict]) -> str:
     """Markdown: per scene and measure, the fastest times and the speed-up."""
-    lines = [f"working tree against {rev}: fastest time per ray (per render), speed-up old / new", "",
+    lines = [f"working tree against {rev}: fastest time per ray (per render, per build), speed-up old / new", "",
              "| scene | measure | old | new | speed-up |", "|---|---|---|---|---|"]
     for row in rows:
         for m, r in row.items():
             if m == "scene":
                 continue
-            unit, scale = ("s", 1.0) if m == "render" else ("ns", 1e9)
+            unit, scale = ("s", 1.0) if m in ("render", "build") else ("ns", 1e9)
             lines.append(f"| {row['scene']} | {m} | {r['old'] * scale:.4g} {unit} | {r['new'] * scale:.4g} {unit} "
                          f"| {r['speedup']:.3f}x |")
     return "\n".join(lines)
@@ -235,12 +239,13 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=384, help="eye rays size x size (default 384)")
     ap.add_argument("--rounds", type=int, default=7, help="interleaved timed rounds (default 7)")
     ap.add_argument("--render", action="store_true", help="time whole renders too (corners, 1 thread)")
+    ap.add_argument("--build", action="store_true", help="time the adaptive build too (1 thread)")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     args = ap.parse_args(argv)
     if args.size < 1 or args.rounds < 1:
         ap.error("--size and --rounds must be at least 1")
     try:
-        rows = compare(args.rev, args.scenes, args.size, args.rounds, args.render)
+        rows = compare(args.rev, args.scenes, args.size, args.rounds, args.render, args.build)
     except AdagridError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

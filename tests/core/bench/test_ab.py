@@ -23,6 +23,13 @@ def test_head_against_the_working_tree_gives_equal_answers_and_times(tmp_path):
     assert "| tetra:2 | eye |" in text and "| tetra:2 | shadow |" in text
 
 
+def test_build_measure_times_each_tree_s_adaptive_build(tmp_path):
+    (row,) = ab.compare("HEAD", ["tetra:2"], size=8, rounds=1, build=True)
+    assert set(row) == {"scene", "eye", "shadow", "build"}
+    assert 0 < row["build"]["old"] < math.inf and 0 < row["build"]["new"] < math.inf
+    assert "| tetra:2 | build |" in ab.table("HEAD", [row]) and " s |" in ab.table("HEAD", [row])
+
+
 def test_exported_tree_is_the_revision_s_own_core(tmp_path):
     root = ab.export_tree("HEAD", tmp_path / "old")
     assert (root / "core" / "accel" / "_traverse.py").is_file()
