@@ -309,12 +309,13 @@ def count_refs(boxes, grid_box, rx, ry, rz, eps):
     by their boxes alone, in O(k): an upper bound of what ``_fill_kernel``
     makes (shapes list fewer), so the caps below bound its shape tests too."""
     res = (rx, ry, rz)
-    rng = np.empty((1, 6), np.int64)
     total = 0
     for i in range(boxes.shape[0]):
-        inside, _ = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
-        if inside:
-            total += (rng[0, 3] - rng[0, 0] + 1) * (rng[0, 4] - rng[0, 1] + 1) * (rng[0, 5] - rng[0, 2] + 1)
+        n = 1
+        for a in range(3):
+            inside, i0, i1 = _axis_range(boxes[i, a] - eps, boxes[i, a + 3] + eps, grid_box[a], grid_box[a + 3], res[a])
+            n = n * (i1 - i0 + 1) if inside else 0
+        total += n
     return total
 
 
