@@ -31,6 +31,7 @@ SCHEMA_VERSION = 1
 #: Row labels that count as "the regular grid" for vs_best_regular.
 REGULAR_LABELS = ("regular_cubic", "regular_axis_1", "regular_axis_8")
 EMBREE_TARGET = 0.3  #: primary throughput per thread, ours / Embree's, to reach on triangle scenes
+EMBREE_BUILD_TARGET = 2.0  #: the adaptive build's time over Embree's (one thread each), at most
 
 
 def _median(rate) -> float | None:
@@ -64,10 +65,19 @@ def targets(scenes: list[dict], spd=("balls", "teapot", "tetra"), triangle_scene
 
     - adaptive >= bvh: the better adaptive row (paper or tuned) over the BVH;
     - adaptive > best regular: the better adaptive row over the fastest regular row;
-    - ours >= 0.3 Embree: the best of our rows over Embree, on triangle scenes.
+    - ours >= 0.3 Embree: the best of our rows over Embree, on triangle scenes;
+    - adaptive build <= 2x Embree's: the paper-default adaptive row's build
+      time over Embree's, on every scene with an Embree row (issue 15 asks it
+      of the 1.6M-triangle teapot, ``teapot:160``).
     """
     out = []
     for t in scenes:
+        ada_build = next((_median(r.get("build_s")) for r in t["rows"] if r["label"] == "adaptive"), None)
+        emb_build = _median((t.get("embree") or {}).get("build_s"))
+        if ada_build and emb_build:
+            v = ada_build / emb_build
+            out.append({"target": f"adaptive build <= {EMBREE_BUILD_TARGET:g}x Embree's", "scene": t["scene"],
+                        "value": v, "need": f"<= {EMBREE_BUILD_TARGET:g}", "reached": v <= EMBREE_BUILD_TARGET})
         if t["scene"] not in spd:
             continue
         by = {r["label"]: _median(r["primary_mrays_s"]) for r in t["rows"]}

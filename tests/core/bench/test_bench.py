@@ -75,6 +75,22 @@ def test_targets_say_reached_and_not():
     assert not any("Embree" in x["target"] for x in report.targets([fast]))  # balls: no Embree row, no target
 
 
+def test_build_target_compares_the_adaptive_build_with_embree_s_on_any_scene():
+    def with_builds(scene, ada, emb):
+        t = _table({"adaptive": 3.0, "bvh": 2.0}, embree=10.0, scene=scene)
+        t["rows"][0]["build_s"] = {"median": ada, "min": ada, "max": ada}
+        t["embree"]["build_s"] = {"median": emb, "min": emb, "max": emb}
+        return t
+
+    got = {x["scene"]: x for x in report.targets([with_builds("teapot:160", 3.0, 2.0), with_builds("gears", 5.0, 2.0)])
+           if x["target"].startswith("adaptive build")}
+    assert got["teapot:160"]["value"] == pytest.approx(1.5) and got["teapot:160"]["reached"]
+    assert got["gears"]["value"] == pytest.approx(2.5) and not got["gears"]["reached"]
+    assert got["gears"]["need"] == "<= 2"
+    no_embree = _table({"adaptive": 3.0}, embree=None, scene="teapot:160")
+    assert not any(x["target"].startswith("adaptive build") for x in report.targets([no_embree]))
+
+
 def test_rate_and_timed():
     r = rate(1_000_000, {"median": 0.5, "min": 0.25, "max": 1.0})
     assert (r["median"], r["min"], r["max"]) == (2.0, 1.0, 4.0)
