@@ -160,53 +160,83 @@ SHAPE_SLACK = 1e-10  #: relative slack of the shape tests (their rounding is ~1e
 
 
 @njit(**INLINE)
-def _axis_sep(p0, p1, p2, r):
-    """Whether projections p0..p2 of a triangle's vertices lie beyond the
-    box's radius r on one side (a separating axis), with the shape slack."""
-    pmin = min(p0, p1, p2)
-    pmax = max(p0, p1, p2)
+def _axis_sep(pmin, pmax, r):
+    """Whether a triangle's vertex projections [pmin, pmax] (relative to the
+    box centre's) lie beyond the box's radius r on one side (a separating
+    axis), with the shape slack."""
     slack = SHAPE_SLACK * (r + abs(pmin) + abs(pmax))
     return pmin > r + slack or pmax < -r - slack
 
 
+#: Length of a triangle's set-up for the box tests (``tri_setup``): normal (3),
+#: its offset, the three edges (9), and per edge and box axis the vertices'
+#: projection range (18).
+TRI_SETUP = 31
+
+
 @njit(**INLINE)
-def _tri_overlaps(tri, p, lo0, lo1, lo2, hi0, hi1, hi2):
-    """Triangle ``tri[p]`` (3, 3) against the box [lo, hi]: False only when a
-    separating axis exists (triangle normal or edge x box axis; the box's own
-    axes were settled by the caller's box ranges).  Degenerate triangles have
-    zero axes, which never separate: they are listed wherever their box is."""
+def _edge_axis(e, ex, ey, ez, vx, vy, vz):
+    """The projection of point v on the axis edge e x box axis ``e`` (0, 1, 2)."""
+    if e == 0:
+        return ez * vy - ey * vz
+    if e == 1:
+        return ex * vz - ez * vx
+    return ey * vx - ex * vy
+
+
+@njit(**INLINE)
+def tri_setup(tri, p, tp):
+    """tp (TRI_SETUP,): what the box tests of triangle ``tri[p]`` (3, 3) share,
+    from its vertices alone (``_tri_overlaps``), made once per triangle."""
+    e0x, e0y, e0z = tri[p, 1, 0] - tri[p, 0, 0], tri[p, 1, 1] - tri[p, 0, 1], tri[p, 1, 2] - tri[p, 0, 2]
+    e1x, e1y, e1z = tri[p, 2, 0] - tri[p, 1, 0], tri[p, 2, 1] - tri[p, 1, 1], tri[p, 2, 2] - tri[p, 1, 2]
+    tp[0] = e0y * e1z - e0z * e1y
+    tp[1] = e0z * e1x - e0x * e1z
+    tp[2] = e0x * e1y - e0y * e1x
+    tp[3] = tp[0] * tri[p, 0, 0] + tp[1] * tri[p, 0, 1] + tp[2] * tri[p, 0, 2]
+    for k in range(3):
+        for a in range(3):
+            tp[4 + 3 * k + a] = tri[p, (k + 1) % 3, a] - tri[p, k, a]
+    for k in range(3):
+        ex, ey, ez = tp[4 + 3 * k], tp[5 + 3 * k], tp[6 + 3 * k]
+        for e in range(3):
+            q0 = _edge_axis(e, ex, ey, ez, tri[p, 0, 0], tri[p, 0, 1], tri[p, 0, 2])
+            q1 = _edge_axis(e, ex, ey, ez, tri[p, 1, 0], tri[p, 1, 1], tri[p, 1, 2])
+            q2 = _edge_axis(e, ex, ey, ez, tri[p, 2, 0], tri[p, 2, 1], tri[p, 2, 2])
+            tp[13 + 6 * k + 2 * e] = min(q0, q1, q2)
+            tp[14 + 6 * k + 2 * e] = max(q0, q1, q2)
+
+
+@njit(**INLINE)
+def _tri_overlaps(tp, lo0, lo1, lo2, hi0, hi1, hi2):
+    """A triangle (its ``tri_setup`` tp) against the box [lo, hi]: False only
+    when a separating axis exists (triangle normal or edge x box axis; the
+    box's own axes were settled by the caller's box ranges).  Each axis
+    compares the vertices' projection range, less the box centre's, with the
+    box's radius on it.  Degenerate triangles have zero axes, which never
+    separate: they are listed wherever their box is."""
     cx = 0.5 * (lo0 + hi0)
     cy = 0.5 * (lo1 + hi1)
     cz = 0.5 * (lo2 + hi2)
     hx = 0.5 * (hi0 - lo0)
     hy = 0.5 * (hi1 - lo1)
     hz = 0.5 * (hi2 - lo2)
-    ax, ay, az = tri[p, 0, 0] - cx, tri[p, 0, 1] - cy, tri[p, 0, 2] - cz
-    bx, by, bz = tri[p, 1, 0] - cx, tri[p, 1, 1] - cy, tri[p, 1, 2] - cz
-    qx, qy, qz = tri[p, 2, 0] - cx, tri[p, 2, 1] - cy, tri[p, 2, 2] - cz
     # Plane of the triangle.
-    e0x, e0y, e0z = bx - ax, by - ay, bz - az
-    e1x, e1y, e1z = qx - bx, qy - by, qz - bz
-    nx = e0y * e1z - e0z * e1y
-    ny = e0z * e1x - e0x * e1z
-    nz = e0x * e1y - e0y * e1x
-    d = nx * ax + ny * ay + nz * az
-    r = hx * abs(nx) + hy * abs(ny) + hz * abs(nz)
+    d = tp[3] - (tp[0] * cx + tp[1] * cy + tp[2] * cz)
+    r = hx * abs(tp[0]) + hy * abs(tp[1]) + hz * abs(tp[2])
     if abs(d) > r + SHAPE_SLACK * (r + abs(d)):
         return False
     # Edge x box axis, for the three edges.
     for k in range(3):
-        if k == 0:
-            ex, ey, ez = e0x, e0y, e0z
-        elif k == 1:
-            ex, ey, ez = e1x, e1y, e1z
-        else:
-            ex, ey, ez = ax - qx, ay - qy, az - qz
-        if _axis_sep(ez * ay - ey * az, ez * by - ey * bz, ez * qy - ey * qz, hy * abs(ez) + hz * abs(ey)):
+        ex, ey, ez = tp[4 + 3 * k], tp[5 + 3 * k], tp[6 + 3 * k]
+        c = ez * cy - ey * cz
+        if _axis_sep(tp[13 + 6 * k] - c, tp[14 + 6 * k] - c, hy * abs(ez) + hz * abs(ey)):
             return False
-        if _axis_sep(ex * az - ez * ax, ex * bz - ez * bx, ex * qz - ez * qx, hx * abs(ez) + hz * abs(ex)):
+        c = ex * cz - ez * cx
+        if _axis_sep(tp[15 + 6 * k] - c, tp[16 + 6 * k] - c, hx * abs(ez) + hz * abs(ex)):
             return False
-        if _axis_sep(ey * ax - ex * ay, ey * bx - ex * by, ey * qx - ex * qy, hx * abs(ey) + hy * abs(ex)):
+        c = ey * cx - ex * cy
+        if _axis_sep(tp[17 + 6 * k] - c, tp[18 + 6 * k] - c, hx * abs(ey) + hy * abs(ex)):
             return False
     return True
 
@@ -285,9 +315,10 @@ def _voxel_side(grid_box, res, w, a, i, eps):
 
 
 @njit(**INLINE)
-def _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz):
+def _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz):
     """Whether item i's shape reaches voxel (ix, iy, iz) padded by eps (see
-    the module doc; items without a shape test: always); cw: the voxel edges."""
+    the module doc; items without a shape test: always); cw: the voxel edges;
+    tp: ``tri_setup`` of item i when it is a triangle (``_shape_setup``)."""
     p = codes[i]
     nt = tri.shape[0]
     ns = sph.shape[0]
@@ -297,10 +328,17 @@ def _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz):
     lo1, hi1 = _voxel_side(grid_box, res, cw[1], 1, iy, eps)
     lo2, hi2 = _voxel_side(grid_box, res, cw[2], 2, iz, eps)
     if p < nt:
-        return _tri_overlaps(tri, p, lo0, lo1, lo2, hi0, hi1, hi2)
+        return _tri_overlaps(tp, lo0, lo1, lo2, hi0, hi1, hi2)
     if p < nt + ns:
         return _sphere_overlaps(sph, p - nt, lo0, lo1, lo2, hi0, hi1, hi2)
     return _cone_overlaps(cone, p - nt - ns, lo0, lo1, lo2, hi0, hi1, hi2)
+
+
+@njit(**INLINE)
+def _shape_setup(codes, tri, i, tp):
+    """``tri_setup`` of item i into tp when it is a triangle, for ``_reaches``."""
+    if 0 <= codes[i] < tri.shape[0]:
+        tri_setup(tri, codes[i], tp)
 
 
 @njit(**JIT)
@@ -346,6 +384,7 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     res = (rx, ry, rz)
     cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
     rng = np.empty((1, 6), np.int64)
+    tp = np.empty(TRI_SETUP)
     bits = np.zeros(k, np.uint64)
     counts = np.zeros(rx * ry * rz + 1, np.int64)
     one = np.uint64(1)
@@ -354,12 +393,14 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
         if not inside:
             continue
         tested = spans >= 2
+        if tested:
+            _shape_setup(codes, tri, i, tp)
         j = 0
         for iz in range(rng[0, 2], rng[0, 5] + 1):
             for iy in range(rng[0, 1], rng[0, 4] + 1):
                 for ix in range(rng[0, 0], rng[0, 3] + 1):
                     if tested:
-                        keep = _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz)
+                        keep = _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz)
                         if keep and j < 64:
                             bits[i] |= one << np.uint64(j)
                         j += 1
@@ -375,6 +416,8 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
         if not inside:
             continue
         tested = spans >= 2
+        if tested and (rng[0, 3] - rng[0, 0] + 1) * (rng[0, 4] - rng[0, 1] + 1) * (rng[0, 5] - rng[0, 2] + 1) > 64:
+            _shape_setup(codes, tri, i, tp)  # tested again past its 64 bits
         j = 0
         for iz in range(rng[0, 2], rng[0, 5] + 1):
             for iy in range(rng[0, 1], rng[0, 4] + 1):
@@ -383,7 +426,7 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
                         if j < 64:
                             keep = (bits[i] >> np.uint64(j)) & one != 0
                         else:
-                            keep = _reaches(codes, tri, sph, cone, i, grid_box, res, cw, eps, ix, iy, iz)
+                            keep = _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz)
                         j += 1
                         if not keep:
                             continue

@@ -203,6 +203,43 @@ def test_fill_cells_lists_shapes_only_where_their_surface_reaches():
     assert dropped > 0 and cone_dropped > 0
 
 
+@pytest.mark.parametrize("offset", [0.0, 1e6, -3.5e4])
+def test_triangle_shape_test_far_from_the_origin(offset):
+    # The triangle test projects the vertices once per triangle, from the
+    # origin, and the voxel centre per voxel: far from the origin it must still
+    # list every voxel the triangle reaches (polygon clipping, the voxel shrunk
+    # by a margin far above float64 rounding there) and none it misses by more.
+    rng = np.random.default_rng(11)
+    small = rng.uniform(0.5, 7.5, (40, 1, 3)) + rng.normal(0, 0.6, (40, 3, 3))
+    slivers = np.array([[[0.1, 0.2, 0.3], [7.9, 7.7, 7.5], [7.9, 7.8, 7.6]],
+                        [[0.5, 7.5, 1.0], [7.5, 0.5, 6.0], [7.4, 0.5, 6.1]]])
+    tri = np.ascontiguousarray(np.concatenate([small, slivers]) + offset)
+    boxes = np.c_[tri.min(axis=1), tri.max(axis=1)]
+    codes = np.arange(len(tri), dtype=np.int64)
+    grid_box = np.array([0.0, 0.0, 0.0, 8.0, 8.0, 8.0]) + offset
+    res = (7, 9, 8)
+    eps = 1e-9 * 8.0 + 1e-12 * abs(offset)
+    start, items = fill_cells(boxes, grid_box, res, eps=eps, shapes=(codes, tri, np.zeros((0, 4)), np.zeros((0, 8))))
+    cs = 8.0 / np.asarray(res)
+    margin = 1e-7 + 1e-12 * abs(offset)
+    checked = 0
+    for c in range(len(start) - 1):
+        got = set(items[start[c]:start[c + 1]].tolist())
+        ix, iy, iz = c % res[0], (c // res[0]) % res[1], c // (res[0] * res[1])
+        lo = grid_box[:3] + np.array([ix, iy, iz]) * cs - eps
+        hi = lo + cs + 2 * eps
+        for i in range(len(tri)):
+            if len(clip_polygon(tri[i], lo + margin, hi - margin)):
+                assert i in got, f"offset {offset}, voxel {c}: triangle {i} reaches it and is not listed"
+                checked += 1
+            elif not len(clip_polygon(tri[i], lo - margin, hi + margin)) and i in got:
+                # listed though it misses: only items within one voxel on two axes skip the test
+                b_lo = np.floor((boxes[i, :3] - eps - grid_box[:3]) / cs).clip(min=0)
+                b_hi = np.floor((boxes[i, 3:] + eps - grid_box[:3]) / cs).clip(max=np.array(res) - 1)
+                assert np.count_nonzero(b_hi > b_lo) < 2, f"offset {offset}, voxel {c}: triangle {i} misses it, listed"
+    assert checked > 100
+
+
 def test_regular_build_stats_and_invariants():
     rng = np.random.default_rng(1)
     scene = random_scene(rng, 300, 200, 50)
