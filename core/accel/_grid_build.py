@@ -168,7 +168,7 @@ def _axis_sep(pmin, pmax, r):
     return pmin > r + slack or pmax < -r - slack
 
 
-#: Length of a triangle's set-up for the box tests (``tri_setup``): normal (3),
+#: Length of a triangle's set-up for the box tests (``_tri_setup``): normal (3),
 #: its offset, the three edges (9), and per edge and box axis the vertices'
 #: projection range (18).
 TRI_SETUP = 31
@@ -176,7 +176,8 @@ TRI_SETUP = 31
 
 @njit(**INLINE)
 def _edge_axis(e, ex, ey, ez, vx, vy, vz):
-    """The projection of point v on the axis edge e x box axis ``e`` (0, 1, 2)."""
+    """Point v projected on the cross product of the edge (ex, ey, ez) and box
+    axis e (0, 1, 2), in the sign convention of ``_tri_overlaps``."""
     if e == 0:
         return ez * vy - ey * vz
     if e == 1:
@@ -185,18 +186,17 @@ def _edge_axis(e, ex, ey, ez, vx, vy, vz):
 
 
 @njit(**INLINE)
-def tri_setup(tri, p, tp):
+def _tri_setup(tri, p, tp):
     """tp (TRI_SETUP,): what the box tests of triangle ``tri[p]`` (3, 3) share,
     from its vertices alone (``_tri_overlaps``), made once per triangle."""
-    e0x, e0y, e0z = tri[p, 1, 0] - tri[p, 0, 0], tri[p, 1, 1] - tri[p, 0, 1], tri[p, 1, 2] - tri[p, 0, 2]
-    e1x, e1y, e1z = tri[p, 2, 0] - tri[p, 1, 0], tri[p, 2, 1] - tri[p, 1, 1], tri[p, 2, 2] - tri[p, 1, 2]
+    for k in range(3):  # edge k runs from vertex k to vertex k + 1
+        for a in range(3):
+            tp[4 + 3 * k + a] = tri[p, (k + 1) % 3, a] - tri[p, k, a]
+    e0x, e0y, e0z, e1x, e1y, e1z = tp[4], tp[5], tp[6], tp[7], tp[8], tp[9]
     tp[0] = e0y * e1z - e0z * e1y
     tp[1] = e0z * e1x - e0x * e1z
     tp[2] = e0x * e1y - e0y * e1x
     tp[3] = tp[0] * tri[p, 0, 0] + tp[1] * tri[p, 0, 1] + tp[2] * tri[p, 0, 2]
-    for k in range(3):
-        for a in range(3):
-            tp[4 + 3 * k + a] = tri[p, (k + 1) % 3, a] - tri[p, k, a]
     for k in range(3):
         ex, ey, ez = tp[4 + 3 * k], tp[5 + 3 * k], tp[6 + 3 * k]
         for e in range(3):
@@ -209,7 +209,7 @@ def tri_setup(tri, p, tp):
 
 @njit(**INLINE)
 def _tri_overlaps(tp, lo0, lo1, lo2, hi0, hi1, hi2):
-    """A triangle (its ``tri_setup`` tp) against the box [lo, hi]: False only
+    """A triangle (its ``_tri_setup`` tp) against the box [lo, hi]: False only
     when a separating axis exists (triangle normal or edge x box axis; the
     box's own axes were settled by the caller's box ranges).  Each axis
     compares the vertices' projection range, less the box centre's, with the
@@ -318,7 +318,7 @@ def _voxel_side(grid_box, res, w, a, i, eps):
 def _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz):
     """Whether item i's shape reaches voxel (ix, iy, iz) padded by eps (see
     the module doc; items without a shape test: always); cw: the voxel edges;
-    tp: ``tri_setup`` of item i when it is a triangle (``_shape_setup``)."""
+    tp: ``_tri_setup`` of item i when it is a triangle (``_shape_setup``)."""
     p = codes[i]
     nt = tri.shape[0]
     ns = sph.shape[0]
@@ -336,9 +336,9 @@ def _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz):
 
 @njit(**INLINE)
 def _shape_setup(codes, tri, i, tp):
-    """``tri_setup`` of item i into tp when it is a triangle, for ``_reaches``."""
+    """``_tri_setup`` of item i into tp when it is a triangle, for ``_reaches``."""
     if 0 <= codes[i] < tri.shape[0]:
-        tri_setup(tri, codes[i], tp)
+        _tri_setup(tri, codes[i], tp)
 
 
 @njit(**JIT)
