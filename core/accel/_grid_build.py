@@ -291,17 +291,17 @@ def _cone_overlaps(cone, c, lo0, lo1, lo2, hi0, hi1, hi2):
 
 
 @njit(**INLINE)
-def _item_ranges(boxes, i, grid_box, res, eps, rng, r):
-    """Voxel ranges of item box i into row r of rng (k, 6): (inside, spans),
-    spans the number of axes on which the range holds more than one voxel."""
+def _item_ranges(boxes, i, grid_box, res, eps, rng):
+    """Voxel ranges of item box i into rng (6,): (inside, spans), spans the
+    number of axes on which the range holds more than one voxel."""
     spans = 0
     for a in range(3):
         inside, i0, i1 = _axis_range(boxes[i, a] - eps, boxes[i, a + 3] + eps,
                                      grid_box[a], grid_box[a + 3], res[a])
         if not inside:
             return False, 0
-        rng[r, a] = i0
-        rng[r, a + 3] = i1
+        rng[a] = i0
+        rng[a + 3] = i1
         if i1 > i0:
             spans += 1
     return True, spans
@@ -383,22 +383,22 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     k = boxes.shape[0]
     res = (rx, ry, rz)
     cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
-    rng = np.empty((1, 6), np.int64)
+    rng = np.empty(6, np.int64)
     tp = np.empty(TRI_SETUP)
     bits = np.zeros(k, np.uint64)
     counts = np.zeros(rx * ry * rz + 1, np.int64)
     one = np.uint64(1)
     for i in range(k):
-        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng)
         if not inside:
             continue
         tested = spans >= 2
         if tested:
             _shape_setup(codes, tri, i, tp)
         j = 0
-        for iz in range(rng[0, 2], rng[0, 5] + 1):
-            for iy in range(rng[0, 1], rng[0, 4] + 1):
-                for ix in range(rng[0, 0], rng[0, 3] + 1):
+        for iz in range(rng[2], rng[5] + 1):
+            for iy in range(rng[1], rng[4] + 1):
+                for ix in range(rng[0], rng[3] + 1):
                     if tested:
                         keep = _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz)
                         if keep and j < 64:
@@ -412,16 +412,16 @@ def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
     cursor = counts[:-1].copy()
     items = np.empty(counts[-1], np.int64)
     for i in range(k):
-        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng, 0)
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng)
         if not inside:
             continue
         tested = spans >= 2
-        if tested and (rng[0, 3] - rng[0, 0] + 1) * (rng[0, 4] - rng[0, 1] + 1) * (rng[0, 5] - rng[0, 2] + 1) > 64:
+        if tested and (rng[3] - rng[0] + 1) * (rng[4] - rng[1] + 1) * (rng[5] - rng[2] + 1) > 64:
             _shape_setup(codes, tri, i, tp)  # tested again past its 64 bits
         j = 0
-        for iz in range(rng[0, 2], rng[0, 5] + 1):
-            for iy in range(rng[0, 1], rng[0, 4] + 1):
-                for ix in range(rng[0, 0], rng[0, 3] + 1):
+        for iz in range(rng[2], rng[5] + 1):
+            for iy in range(rng[1], rng[4] + 1):
+                for ix in range(rng[0], rng[3] + 1):
                     if tested:
                         if j < 64:
                             keep = (bits[i] >> np.uint64(j)) & one != 0
