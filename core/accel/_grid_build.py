@@ -53,7 +53,7 @@ from core._jit import INLINE, JIT
 from core.accel._robust import pad_of
 from core.accel.layout import cell_bits, grid_cells
 
-MAX_CELLS = 2**26  #: default cap on the voxels of one grid (cell_start alone is 8 bytes a voxel)
+MAX_CELLS = 2**26  #: default cap on the voxels of one grid (cell_start alone is 4 bytes a voxel)
 THIN = 0.5  #: an edge shorter than THIN voxel edges is degenerate: one voxel, sized out of Eq. 5
 #: Cap on a grid's references (voxel list entries) per item binned into it.
 #: Eq. 5 sizes voxels by item count alone, so items that overlap heavily

@@ -573,8 +573,8 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
             n_cells += 1
             n_steps += nc
             if voxel_listed(cell_bits, cell):
-                cursor = cell_start[cell]
-                end = cell_start[cell + 1]
+                cursor = np.int64(cell_start[cell])  # int32 tables widened at the load (_traverse)
+                end = np.int64(cell_start[cell + 1])
             else:  # empty (layout.cell_bits): cell_start untouched
                 n_empty += nc
                 cursor = 0
@@ -583,7 +583,7 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
         # --- The voxel's items from the cursor on.
         descended = False
         while cursor < end:
-            it = items[cursor]
+            it = np.int64(items[cursor])
             cursor += 1
             if it >= 0:
                 seen = pk.seen[it] if pk.stamp[it] == stamp else 0

@@ -238,8 +238,10 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         if cursor < 0:
             n_steps += 1
             if voxel_listed(cell_bits, cell):
-                cursor = cell_start[cell]
-                end = cell_start[cell + 1]
+                # The int32 tables (layout.py) widened once, at the load: the
+                # loop's indices stay int64 (mixed widths cost eye rays ~4 %).
+                cursor = np.int64(cell_start[cell])
+                end = np.int64(cell_start[cell + 1])
             else:  # empty: stepped over on its bit, cell_start untouched
                 n_empty += 1
                 cursor = 0
@@ -248,7 +250,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
         # --- Test the voxel's items from the cursor on.
         descended = False
         while cursor < end:
-            it = items[cursor]
+            it = np.int64(items[cursor])
             cursor += 1
             if it >= 0:
                 if mailbox[it] == stamp:

@@ -29,17 +29,22 @@ kind does not use are empty arrays):
     and grid_res by ``make_accel``, so the traversal never divides.
   - ``grid_level``  int64 (G,): 0 for a local grid (a merged box), k >= 1 for
     a subvoxel grid k levels below its local grid (statistics only).
-  - ``cell_start``  int64 (C + 1,): voxel c lists ``items[cell_start[c]:cell_start[c+1]]``.
+  - ``cell_start``  int32 (C + 1,): voxel c lists ``items[cell_start[c]:cell_start[c+1]]``.
   - ``cell_bits``   int64 ((C + 63) // 64,): bit c % 64 of word c // 64 is set
     when voxel c lists any item, derived from cell_start by ``make_accel``.
     An empty voxel is stepped over on this bit alone: C / 8 bytes, where
-    cell_start is 8 C, so a ray crossing a large grid's empty space touches
-    a table 64 times smaller (on a 1.6M-triangle teapot 20 of an eye ray's
-    24 voxels are empty, and cell_start is 48 MB).
-  - ``items``       int64 (M,): item >= 0 is primitive ``item`` (global index);
+    cell_start is 4 C, so a ray crossing a large grid's empty space touches
+    a table 32 times smaller (on a 1.6M-triangle teapot 20 of an eye ray's
+    24 voxels are empty, and cell_start is 24 MB).
+  - ``items``       int32 (M,): item >= 0 is primitive ``item`` (global index);
     item < 0 is child grid ``-(item + 1)``.  A child grid is listed in every
     parent voxel its box overlaps; a primitive inside a child is listed only in
     that child.
+  - ``cell_start`` and ``items`` are the grids' two big tables, so they are
+    32-bit (Lagae & Dutre's compact grids: one 32-bit index per voxel and
+    one per reference).  Half the bytes a ray pulls from memory on a large
+    scene; ``make_accel`` rejects an accel whose references or indices do not
+    fit.  Every other index stays int64.
 - BVH (flattened, depth-first; node 0 is the root):
   - ``node_box``    float64 (N, 6)
   - ``node_info``   int64 (N, 3): for an inner node (-1, right child index,
@@ -90,7 +95,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-FORMAT_VERSION = 3  #: 2: grid_cell; 3: cell_bits
+from core.errors import LimitError
+
+FORMAT_VERSION = 4  #: 2: grid_cell; 3: cell_bits; 4: 32-bit cell_start and items
 
 KIND_BRUTE = 0
 KIND_GRID = 1
@@ -204,6 +211,14 @@ def cell_bits(cell_start: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(packed.view("<i8"), dtype=np.int64)  # bytes 8w..8w+7 are word w, low byte first
 
 
+#: The dtype of every AccelArrays field: float64 boxes and voxel edges,
+#: int32 for the grids' two big tables (module doc), int64 for the rest.
+FIELD_DTYPES = {name: np.dtype(np.float64 if name in ("grid_box", "grid_cell", "node_box")
+                               else np.int32 if name in ("cell_start", "items") else np.int64)
+                for name in AccelArrays._fields}
+_INT32_MAX = np.iinfo(np.int32).max
+
+
 def make_accel(kind: int, **arrays) -> AccelArrays:
     """An AccelArrays with the given fields and empty arrays for the rest
     (``grid_cell`` and ``cell_bits`` are always derived, never given)."""
@@ -222,10 +237,15 @@ def make_accel(kind: int, **arrays) -> AccelArrays:
     if unknown:
         raise TypeError(f"make_accel: unknown fields {sorted(unknown)}")
     empty.update(arrays)
+    refs = len(empty["items"])
+    if refs > _INT32_MAX or len(empty["cell_start"]) > _INT32_MAX or (
+            refs and max(int(np.max(empty["items"])), -int(np.min(empty["items"]))) > _INT32_MAX):
+        raise LimitError(f"make_accel: {refs:,} references over {len(empty['cell_start']) - 1:,} voxels do not fit "
+                         f"32-bit indices (at most {_INT32_MAX:,}); build a coarser accel (a smaller max_cells or density)",
+                         limit="max_cells")
     fields = {"kind": np.array([kind], np.int64)}
     for name, a in empty.items():
-        want = np.float64 if name in ("grid_box", "node_box") else np.int64
-        fields[name] = np.ascontiguousarray(a, dtype=want)
+        fields[name] = np.ascontiguousarray(a, dtype=FIELD_DTYPES[name])
     fields["grid_cell"] = grid_cells(fields["grid_box"], fields["grid_res"]) if len(fields["grid_res"]) else np.zeros((0, 6))
     fields["cell_bits"] = cell_bits(fields["cell_start"])
     return AccelArrays(**fields)

@@ -13,8 +13,8 @@ Format (all integers little-endian)::
     32 bytes SHA-256 of everything before it
 
 Reading checks, in order: length, magic, version, checksum, header JSON, field
-table (exactly the AccelArrays' fields, dtypes float64/int64, offsets inside the
-data), then the accel's own invariants, so a foreign, truncated, corrupt
+table (exactly the AccelArrays' fields, each of its layout.FIELD_DTYPES dtype,
+offsets inside the data), then the accel's own invariants, so a foreign, truncated, corrupt
 or other-version blob raises ``CorruptAccel`` and never reaches a kernel.
 """
 
@@ -27,14 +27,13 @@ import struct
 import numpy as np
 
 from core.accel._grid_build import check_grid_accel
-from core.accel.layout import FORMAT_VERSION, KIND_BRUTE, KIND_BVH, KIND_GRID, AccelArrays
+from core.accel.layout import FIELD_DTYPES, FORMAT_VERSION, KIND_BRUTE, KIND_BVH, KIND_GRID, AccelArrays
 from core.accel.factory import Accel
 from core.errors import AdagridError
 
 MAGIC = b"ADAGRID"
 _PREFIX = struct.Struct("<7sIQ")
 _DIGEST = 32
-_DTYPES = {"<f8": np.float64, "<i8": np.int64}
 
 
 class CorruptAccel(AdagridError):
@@ -123,13 +122,15 @@ def accel_from_bytes(data: bytes) -> Accel:
     arrays = {}
     for name in AccelArrays._fields:
         f = fields[name]
+        dtype = FIELD_DTYPES[name].newbyteorder("<")
         try:
-            dtype = _DTYPES[f["dtype"]]
+            if f["dtype"] != dtype.str:
+                raise ValueError
             shape = tuple(int(s) for s in f["shape"])
             offset, nbytes = int(f["offset"]), int(f["nbytes"])
         except (KeyError, TypeError, ValueError):
-            raise CorruptAccel(f"accel field {name!r} has a bad entry {f!r}") from None
-        if min(shape, default=0) < 0 or nbytes != int(np.prod(shape)) * 8 or offset < 0 or offset + nbytes > len(payload):
+            raise CorruptAccel(f"accel field {name!r} has a bad entry {f!r} (its dtype must be {dtype.str})") from None
+        if min(shape, default=0) < 0 or nbytes != int(np.prod(shape)) * dtype.itemsize or offset < 0 or offset + nbytes > len(payload):
             raise CorruptAccel(f"accel field {name!r} ({shape}, {nbytes} bytes at {offset}) does not fit the data")
         arrays[name] = np.frombuffer(payload[offset:offset + nbytes], dtype=dtype).reshape(shape).copy()
     accel = AccelArrays(**arrays)

@@ -111,11 +111,17 @@ def test_consistent_checksum_but_broken_arrays_are_refused(blob):
     def cells_past_items(h, a):
         a["cell_start"][-1] += 3
 
-    def bad_dtype(h, a):
+    def bad_dtype(h, a):  # the layout's int32 items stored as int64, consistently
         for f in h["fields"]:
             if f["name"] == "items":
+                f["dtype"] = "<i8"
+        a["items"] = a["items"].astype("<i8")
+
+    def narrow_res(h, a):  # an int64 field stored as int32
+        for f in h["fields"]:
+            if f["name"] == "grid_res":
                 f["dtype"] = "<i4"
-        a["items"] = a["items"].astype("<i4")
+        a["grid_res"] = a["grid_res"].astype("<i4")
 
     def missing_field(h, a):
         h["fields"] = [f for f in h["fields"] if f["name"] != "node_box"]

@@ -10,6 +10,7 @@ from core.accel import build_accel
 from core.accel._grid_build import check_grid_accel, fill_cells, pad_box
 from core.accel._traverse import closest_hit, new_scratch
 from core.accel.layout import (
+    FIELD_DTYPES,
     KIND_GRID,
     NSTATS,
     STACK,
@@ -24,6 +25,7 @@ from core.accel.layout import (
 )
 from core.accel.query import intersect_prims, occluded
 from core.accel.factory import Accel
+from core.errors import LimitError
 from core.scene.model import Scene
 from tests.core.shared import assert_matches_brute, random_rays, random_scene
 
@@ -328,3 +330,21 @@ def test_cell_bits_mark_exactly_the_voxels_that_list_items(n_cells):
     for c in range(len(bits) * 64):
         bit = (int(bits[c // 64]) >> (c % 64)) & 1
         assert bit == (c < n_cells and counts[c] > 0), c
+
+
+@pytest.mark.parametrize("kind", ["brute", "regular", "adaptive", "bvh"])
+def test_every_accel_has_the_layouts_dtypes(kind):
+    """The grids' two big tables are 32-bit, the rest as layout.FIELD_DTYPES
+    says, for every builder (the kernels compile for these types once)."""
+    arrays = build_accel(random_scene(np.random.default_rng(11), n_tri=40, n_sph=5), kind).arrays
+    assert {name: a.dtype for name, a in arrays._asdict().items()} == FIELD_DTYPES
+    assert arrays.items.dtype == np.int32 and arrays.cell_start.dtype == np.int32
+
+
+def test_references_past_32_bits_are_refused_with_the_fix():
+    cell_start = np.array([0, 2], np.int64)
+    for items in (np.array([0, 2**31], np.int64), np.array([0, -(2**31) - 1], np.int64)):
+        with pytest.raises(LimitError, match="32-bit indices.*max_cells or density"):
+            make_accel(KIND_GRID, cell_start=cell_start, items=items)
+    ok = make_accel(KIND_GRID, cell_start=cell_start, items=np.array([0, 2**31 - 1], np.int64))
+    assert ok.items.tolist() == [0, 2**31 - 1]
