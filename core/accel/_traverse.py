@@ -75,6 +75,8 @@ from core.accel.layout import (
 )
 
 INF = np.inf
+#: Largest mailbox stamp (int32; _next_stamp starts again below it).
+MAX_STAMP = np.iinfo(np.int32).max
 
 
 @njit(**JIT)
@@ -83,13 +85,26 @@ def new_scratch(n_prims, n_grids):
     ``n_grids`` grids; callable from kernels.  One per thread, reused by every
     ray of the chunk."""
     return Scratch(
-        np.full(n_prims + n_grids, -1, np.int64),
+        np.full(n_prims + n_grids, -1, np.int32),
         np.full((n_grids, 2), INF),
         np.zeros(1, np.int64),
         np.zeros((STACK, 8), np.int64),
         np.zeros((STACK, 8), np.float64),
         np.zeros(NSTATS, np.int64),
     )
+
+
+@njit(**INLINE)
+def _next_stamp(scratch):
+    """The query's mailbox stamp (layout.Scratch: int32 stamps, half the
+    mailbox's bytes): the next ray id; once the ids would pass int32 the
+    mailbox is cleared and they start again, so a stamp never meets an old
+    ray's."""
+    if scratch.ray_id[0] >= MAX_STAMP:
+        scratch.mailbox[:] = -1
+        scratch.ray_id[0] = 0
+    scratch.ray_id[0] += 1
+    return np.int32(scratch.ray_id[0])
 
 
 @njit(**KERNEL)
@@ -192,8 +207,7 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     cell_start = acc.cell_start
     cell_bits = acc.cell_bits
     items = acc.items
-    scratch.ray_id[0] += 1
-    stamp = scratch.ray_id[0]
+    stamp = _next_stamp(scratch)
     cnt[STAT_QUERIES] += 1
     w = woop_setup(ox, oy, oz, dx, dy, dz)
     # Reciprocal directions: inf (of the sign of d) for 0.0 and -0.0.

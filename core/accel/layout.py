@@ -55,7 +55,7 @@ kind does not use are empty arrays):
 Scratch (one per thread-chunk of rays, from ``new_scratch``; kernels allocate
 nothing per ray):
 
-- ``mailbox``   int64 (n_prims + G,): ray stamp that last tested each
+- ``mailbox``   int32 (n_prims + G,): ray stamp that last tested each
   primitive / screened each child grid.
 - ``child_t``   float64 (G, 2): the ray interval [t0, t1] of each child grid
   the ray has screened but not yet entered (valid where ``mailbox`` holds

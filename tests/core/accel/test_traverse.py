@@ -8,7 +8,7 @@ import pytest
 
 from core.accel import build_accel
 from core.accel._grid_build import check_grid_accel, fill_cells, pad_box
-from core.accel._traverse import closest_hit, new_scratch
+from core.accel._traverse import MAX_STAMP, closest_hit, new_scratch
 from core.accel.layout import (
     FIELD_DTYPES,
     KIND_GRID,
@@ -307,6 +307,29 @@ def test_kernel_callable_with_one_scratch_for_many_rays(two_level):
         t, p = closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf)
         assert (t, p) == (t_ref[i], p_ref[i])
     assert s.ray_id[0] == len(o)
+
+
+def test_stamps_start_again_past_int32_without_meeting_old_ones(two_level):
+    """The mailbox's int32 stamps run out after 2^31 - 1 rays on one scratch:
+    the mailbox is then cleared, so the stamps 1, 2, ... that come again
+    never match what older rays left (here: each ray's own stamp on the
+    primitive it hits)."""
+    scene, st, (box0, _, _) = two_level
+    geom = geometry_of(scene)
+    s = new_scratch(scene.n_prims, len(st.arrays.grid_box))
+    assert s.mailbox.dtype == np.int32
+    rng = np.random.default_rng(12)
+    o, d = random_rays(rng, box0, 1000)
+    t_ref, p_ref = intersect_prims(scene, st, o, d)
+    assert (p_ref >= 0).sum() > 50
+    s.mailbox[scene.n_prims:] = 1  # every child grid "screened" by stamp 1
+    for i in np.flatnonzero(p_ref >= 0):
+        s.mailbox[p_ref[i]] = i  # ray i's hit "tested" by stamp i, the one ray i gets below
+    s.ray_id[0] = MAX_STAMP - 1
+    for i in range(len(o)):
+        t, p = closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf)
+        assert (t, p) == (t_ref[i], p_ref[i]), i
+    assert s.ray_id[0] == len(o) - 1  # MAX_STAMP once, then 1, 2, ...
 
 
 def test_empty_scene_misses_everything():
