@@ -213,7 +213,13 @@ def test_triangle_shape_test_far_from_the_origin(offset):
     small = rng.uniform(0.5, 7.5, (40, 1, 3)) + rng.normal(0, 0.6, (40, 3, 3))
     slivers = np.array([[[0.1, 0.2, 0.3], [7.9, 7.7, 7.5], [7.9, 7.8, 7.6]],
                         [[0.5, 7.5, 1.0], [7.5, 0.5, 6.0], [7.4, 0.5, 6.1]]])
-    tri = np.ascontiguousarray(np.concatenate([small, slivers]) + offset)
+    # Planes across the grid, for the rows' spans (_row_span): steep on x,
+    # tilted, and all but parallel to x (a normal's x of 1e-7 and of 0).
+    planes = np.array([[[4.1, 0.2, 0.2], [4.3, 7.8, 0.2], [3.9, 0.2, 7.8]],
+                       [[0.3, 0.3, 1.0], [7.7, 2.0, 7.0], [1.0, 7.7, 4.0]],
+                       [[0.2, 1.0, 0.5], [7.8, 1.0 + 1e-7, 0.5], [0.2, 7.0, 7.5]],
+                       [[0.2, 3.3, 0.5], [7.8, 3.3, 0.5], [0.2, 5.0, 7.5]]])
+    tri = np.ascontiguousarray(np.concatenate([small, slivers, planes]) + offset)
     boxes = np.c_[tri.min(axis=1), tri.max(axis=1)]
     codes = np.arange(len(tri), dtype=np.int64)
     grid_box = np.array([0.0, 0.0, 0.0, 8.0, 8.0, 8.0]) + offset
