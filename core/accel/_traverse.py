@@ -107,6 +107,16 @@ def _next_stamp(scratch):
     return np.int32(scratch.ray_id[0])
 
 
+@njit(**INLINE)
+def skip_in_next_query(scratch, p):
+    """The next grid query on ``scratch`` does not test primitive p: its
+    mailbox slot gets that query's stamp ahead (``_next_stamp``).  For a ray
+    that leaves p's surface and cannot meet it again (a triangle's shadow
+    ray, offset to the side it travels).  Other accels test p, and miss it."""
+    if scratch.ray_id[0] < MAX_STAMP:
+        scratch.mailbox[p] = scratch.ray_id[0] + 1
+
+
 @njit(**KERNEL)
 def _n_prims(geom):
     return geom.tri.shape[0] + geom.sph.shape[0] + geom.cone.shape[0]

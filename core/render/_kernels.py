@@ -81,7 +81,7 @@ from numba import njit, prange
 
 from core._jit import INLINE, JIT, KERNEL, PJIT
 from core.accel._prims import surface
-from core.accel._traverse import any_hit, closest_hit, new_scratch
+from core.accel._traverse import any_hit, closest_hit, new_scratch, skip_in_next_query
 from core.accel.layout import NSTATS
 from core.render.camera import F_EYE, F_FWD, F_HITHER, F_RIGHT, F_STEP, F_UP
 from core.render.stats import (
@@ -191,6 +191,7 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
     """Trace one eye ray's whole tree; add its colour to out float64 (3,) and
     its ray counts to tree int64 (NRAYS,)."""
     nl = lights.shape[0]
+    n_tri = geom.tri.shape[0]
     intensity = math.sqrt(nl) / (2.0 * nl) if nl > 0 else 0.0
     sp = _push(stack, 0, ox, oy, oz, dx, dy, dz, 1.0, 1.0, 1.0, 1.0, KIND_EYE, tmin)
     while sp > 0:
@@ -280,6 +281,8 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
             soy = offset_coord(py, side * ngy, pey)
             soz = offset_coord(pz, side * ngz, pez)
             tree[R_SHADOW] += 1
+            if p < n_tri:  # a plane it leaves: the ray cannot meet p again
+                skip_in_next_query(scratch, p)
             if any_hit(geom, acc, scratch, sox, soy, soz, lx, ly, lz, 0.0, dist):
                 tree[R_SHADOW_BLOCKED] += 1
                 continue

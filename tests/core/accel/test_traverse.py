@@ -8,7 +8,8 @@ import pytest
 
 from core.accel import build_accel
 from core.accel._grid_build import check_grid_accel, fill_cells, pad_box
-from core.accel._traverse import MAX_STAMP, closest_hit, new_scratch
+from core.accel._prims import hit_prim
+from core.accel._traverse import MAX_STAMP, closest_hit, new_scratch, skip_in_next_query
 from core.accel.layout import (
     FIELD_DTYPES,
     KIND_GRID,
@@ -371,3 +372,29 @@ def test_references_past_32_bits_are_refused_with_the_fix():
             make_accel(KIND_GRID, cell_start=cell_start, items=items)
     ok = make_accel(KIND_GRID, cell_start=cell_start, items=np.array([0, 2**31 - 1], np.int64))
     assert ok.items.tolist() == [0, 2**31 - 1]
+
+
+def test_a_primitive_skipped_in_the_next_query_only(two_level):
+    """skip_in_next_query (the renderer's shadow rays leaving a triangle):
+    the next grid query does not test that primitive and answers with the
+    nearest hit of the others (each primitive's own test, ties to the smaller
+    index); the query after it tests it again."""
+    scene, st, (box0, _, _) = two_level
+    geom = geometry_of(scene)
+    s = new_scratch(scene.n_prims, len(st.arrays.grid_box))
+    rng = np.random.default_rng(13)
+    o, d = random_rays(rng, box0, 400)
+    t_ref, p_ref = intersect_prims(scene, st, o, d)
+    hit = np.flatnonzero(p_ref >= 0)
+    assert len(hit) > 10
+    behind = 0
+    for i in hit:
+        p = int(p_ref[i])
+        ts = np.array([hit_prim(geom, q, *o[i], *d[i], 0.0, np.inf) for q in range(scene.n_prims)])
+        ts[p] = np.inf
+        want = (ts.min(), int(np.argmin(ts))) if np.isfinite(ts.min()) else (np.inf, -1)
+        behind += want[1] >= 0
+        skip_in_next_query(s, p)
+        assert closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf) == want, i
+        assert closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf) == (t_ref[i], p), i
+    assert behind > 0  # some rays have a second primitive behind the first
