@@ -1,14 +1,16 @@
 """Where a query kernel's time goes, line by line: a sampling profile of the
 compiled numba code.
 
-    python -m core.bench.kernel_profile SCENE [--query closest|any] [--accel adaptive] [--size 256] [--seconds 10] [--top 25]
+    python -m core.bench.kernel_profile SCENE [--query closest|any|render] [--accel adaptive] [--size 256] [--seconds 10] [--top 25]
 
 SCENE is a scene file (NFF, OBJ, ...), an SPD name, or ``generator:size``
 (``teapot:160``): core.bench.primary.load_bench_scene.
 The rays are the eye rays of the scene's view, ``size`` x ``size`` in tile
 order (core.bench.compare.primary_rays), or for ``--query any`` the shadow
-rays from their hits to every light (core.bench.compare.shadow_rays); one
-thread.
+rays from their hits to every light (core.bench.compare.shadow_rays), or
+for ``--query render`` the scene's whole Whitted render at ``size`` x
+``size`` (SPD shading, corner sampling: eye, shadow, reflected and refracted
+rays); one thread.
 
 How: a child process sets ``NUMBA_DEBUGINFO=1`` and a numba cache of its
 own (a temporary folder, so the project's cached kernels are left alone and
@@ -19,7 +21,9 @@ timer, so no hardware counters are needed) samples its instruction pointer.
 Each sample maps through the function it falls in and the object code's
 line table to a source line (line 0, compiler-made code, goes to the line
 before it), and each line to its function and labelled block: the ``# ---``
-comments that cut the long kernels into phases.
+comments that cut the long kernels into phases.  The blocks add up to three
+parts (``PARTS``, by source file): traversal, primitive tests, and the rest
+of the kernel (for a render: the ray tree, shading and the pixel loop).
 
 Needs ``perf`` (Debian: linux-perf), ``readelf`` and ``objdump`` (binutils).
 Line tables of optimised code are approximate at the edges of inlined
@@ -46,6 +50,10 @@ from pathlib import Path
 #: Sampling rate of ``perf record`` (samples per second of CPU time).
 FREQUENCY = 4000
 TOOLS = ("perf", "readelf", "objdump")
+#: Source file -> the part of a query or render its lines belong to.
+PARTS = {"_traverse.py": "traversal", "_robust.py": "traversal", "_bvh_kernels.py": "traversal",
+         "_packet.py": "traversal", "_prims.py": "primitive tests"}
+OTHER_PART = "ray tree, shading, ray set-up and the rest"
 
 
 def _child(args) -> int:
@@ -60,14 +68,23 @@ def _child(args) -> int:
     from core.accel.factory import build_accel
     from core.bench.compare import primary_rays, shadow_rays
     from core.bench.primary import load_bench_scene
-    from core.render.tiles import num_threads, scene_camera
+    from core.render import _kernels
+    from core.render.options import RenderOptions
+    from core.render.tiles import num_threads, render_image, scene_camera
 
     out = Path(args.out)
     scene, _ = load_bench_scene(args.scene)
     accel = build_accel(scene, args.accel)
     o, d = primary_rays(scene_camera(scene).with_size(args.size, args.size))
     with num_threads(1):
-        if args.query == "closest":
+        if args.query == "render":
+            camera = scene_camera(scene).with_size(args.size, args.size)
+            opts = RenderOptions(sampling="corners")
+            stats = render_image(scene, accel, camera, opts, threads=1)[1]
+            rays = stats["rays"]["total"]
+            run = lambda: render_image(scene, accel, camera, opts, threads=1)  # noqa: E731
+            kernel = _kernels._trace_worker
+        elif args.query == "closest":
             rays = len(o)
             run = lambda: query.intersect_prims(scene, accel, o, d)  # noqa: E731
             kernel = query._CLOSEST[False, True]
@@ -168,8 +185,9 @@ class _Blocks:
 
 
 def attribute(out: Path, root: Path) -> dict:
-    """The samples of a child run in ``out``, mapped to source lines and blocks:
-    {"samples", "outside", "lines": [(share, file, line, source)], "blocks": [(share, label)]}."""
+    """The samples of a child run in ``out``, mapped to source lines, blocks and parts:
+    {"samples", "outside", "lines": [(share, file, line, source)], "blocks": [(share, label)],
+    "parts": [(share, part)]} (samples outside the kernel in no part)."""
     obj = out / "kernel.o"
     runtime = json.loads((out / "symbols.json").read_text())
     ranges = sorted((runtime[n], runtime[n] + size, off) for n, off, size in _functions(obj) if n in runtime)
@@ -195,18 +213,23 @@ def attribute(out: Path, root: Path) -> dict:
     total = max(len(ips), 1)
     blocks_of = _Blocks(root)
     blocks = collections.Counter()
+    parts = collections.Counter()
     for (name, line), n in lines.items():
         blocks[blocks_of.label(name, line)] += n
+        parts[PARTS.get(name, OTHER_PART)] += n
     return {
         "samples": len(ips), "outside": outside,
         "lines": [(n / total, name, line, blocks_of.source(name, line)) for (name, line), n in lines.most_common()],
         "blocks": [(n / total, label) for label, n in blocks.most_common()],
+        "parts": [(n / total, part) for part, n in parts.most_common()],
     }
 
 
 def report(result: dict, top: int) -> str:
     out = [f"{result['samples']} samples, {result['outside'] / max(result['samples'], 1):.1%} outside the kernel", "",
-           "| share | function: block |", "| --- | --- |"]
+           "| share | part |", "| --- | --- |"]
+    out += [f"| {s:.1%} | {part} |" for s, part in result["parts"]]
+    out += ["", "| share | function: block |", "| --- | --- |"]
     out += [f"| {s:.1%} | {label} |" for s, label in result["blocks"]]
     out += ["", "| share | line | source |", "| --- | --- | --- |"]
     out += [f"| {s:.1%} | {name}:{line} | `{src[:72]}` |" for s, name, line, src in result["lines"][:top]]
@@ -216,9 +239,10 @@ def report(result: dict, top: int) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m core.bench.kernel_profile", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", help="a scene file, an SPD name, or generator:size (teapot:160)")
-    ap.add_argument("--query", choices=("closest", "any"), default="closest", help="eye rays (closest) or shadow rays (any)")
+    ap.add_argument("--query", choices=("closest", "any", "render"), default="closest",
+                    help="eye rays (closest), shadow rays (any) or a whole render (render)")
     ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
-    ap.add_argument("--size", type=int, default=256, help="eye rays per side (default 256)")
+    ap.add_argument("--size", type=int, default=256, help="eye rays (or a render's pixels) per side (default 256)")
     ap.add_argument("--seconds", type=float, default=10.0, help="sampling time (default 10)")
     ap.add_argument("--top", type=int, default=25, help="source lines listed (default 25)")
     ap.add_argument("--out", help=argparse.SUPPRESS)  # the child's folder
@@ -236,7 +260,8 @@ def main(argv=None) -> int:
             raise SystemExit("kernel_profile: the profiled query failed (its error is above)")
         result = attribute(Path(tmp), Path(__file__).resolve().parents[1])
         run = json.loads((Path(tmp) / "run.json").read_text())
-    print(f"{args.scene}, {args.accel}, {args.query} query: {run['calls']} calls of {run['rays']} rays\n")
+    what = "render" if args.query == "render" else f"{args.query} query"
+    print(f"{args.scene}, {args.accel}, {what}: {run['calls']} calls of {run['rays']} rays\n")
     print(report(result, args.top))
     return 0
 

@@ -1,4 +1,4 @@
-"""core.bench.kernel_profile: a real perf sampling run of the eye-ray kernel,
+"""core.bench.kernel_profile: real perf sampling runs of the eye-ray kernel and of a render,
 mapped through the DWARF line table to the kernels' functions and blocks."""
 
 from __future__ import annotations
@@ -9,6 +9,12 @@ from pathlib import Path
 from core.bench import kernel_profile
 
 TRAVERSE = Path(kernel_profile.__file__).resolve().parents[1] / "accel" / "_traverse.py"
+
+
+def _table(out: str, header: str) -> dict:
+    """{label: share %} of the report's table headed ``| share | header |``."""
+    section = out.split(f"| share | {header} |", 1)[1].split("\n\n", 1)[0]
+    return {label: float(share) for share, label in re.findall(r"^\| ([\d.]+)% \| ([^|`]+?) \|$", section, re.M)}
 
 
 def test_lines_get_their_function_and_labelled_block():
@@ -28,8 +34,22 @@ def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(caps
     out = capsys.readouterr().out
     samples, outside = re.search(r"(\d+) samples, ([\d.]+)% outside the kernel", out).groups()
     assert int(samples) > 1000 and float(outside) < 20  # 2 s at 4 kHz, nearly all in the kernel
-    blocks = dict((label, float(share)) for share, label in re.findall(r"^\| ([\d.]+)% \| ([^|`]+?) \|$", out, re.M))
+    blocks = _table(out, "function: block")
     assert blocks["hit_triangle_pre"] > 2 and blocks["grid_traverse: Voxel done"] > 2
     assert 80 < sum(blocks.values()) <= 100.05
+    assert 80 < sum(_table(out, "part").values()) <= 100.05
     listed = re.findall(r"^\| [\d.]+% \| (\w+\.py):(\d+) \|", out, re.M)
     assert len(listed) == 10 and all(int(line) > 0 for _, line in listed)
+
+
+def test_a_profile_of_a_render_splits_into_traversal_tests_and_the_rest(capsys):
+    assert kernel_profile.main(["tetra:3", "--query", "render", "--size", "48", "--seconds", "2", "--top", "5"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"render: \d+ calls of \d+ rays", out)
+    parts = _table(out, "part")
+    assert set(parts) == {"traversal", "primitive tests", kernel_profile.OTHER_PART}
+    assert all(share > 1 for share in parts.values())  # a render traverses, tests and shades
+    assert 80 < sum(parts.values()) <= 100.05
+    blocks = _table(out, "function: block")
+    assert 80 < sum(blocks.values()) <= 100.05
+    assert any(label.startswith("_trace_tree") for label in blocks)  # the ray tree's own lines are found
