@@ -20,6 +20,16 @@ per lane of an int64):
   [tmin, best hit]; the lanes that pass enter it together, the parent's frame
   is pushed, and the packet walks the child's slices with those lanes alone.
 
+A grid too fine for the packet is not walked as one (``_too_fine``): where
+the lanes enter it, their points span its voxels on u and v, and when a
+voxel would hold fewer than MIN_LANES_PER_VOXEL of them on average, each
+lane walks that grid and its children alone (``_walk_lanes``: the scalar
+traversal's ``grid_walk`` from that grid, over the lane's own interval,
+below its best hit), and the packet goes on with the grid's next item.  The
+root grid too: then the whole packet goes lane by lane.  Slices of a grid
+whose voxels hold one or two lanes cost more than the scalar DDA's steps;
+fine leaf grids and large scenes are where packets used to lose.
+
 A lane is finished in a grid once the slice it would enter next starts
 beyond min(grid exit, best hit) by more than T_MARGIN (core.accel._robust:
 the same margin as the scalar DDA), so a packet stops as early as its last
@@ -39,18 +49,20 @@ whose lanes share the watertight test's axes is tested for every lane at
 once (``_tri_lanes``: the scalar test's float64 operations in the same
 order, so bit-identical t); fewer lanes are tested one by one.
 
-Where it stands (benchmarks/PAPER_TABLES.md, "Packets"): exact on every
-lane, faster than ray by ray on a coarse regular grid (per-axis, density 1:
-1.1-1.2x on the SPD teapot, tetra and gears at 512x512) but not on adaptive
-grids (0.92-0.97x), whose leaf voxels are finer than an 8 x 8 packet: a
-voxel holds ~12 of its 64 lanes, and the slices' lane loops cost about what
-the scalar DDA's steps do.
-So ``core.intersect`` / ``occluded`` take ``packets=True`` only when asked,
-and the renderer traces ray by ray.
+Where it stands (benchmarks/PAPER_TABLES.md, "Packets" and "Packets hand
+fine grids to their lanes"): exact on every lane; on the adaptive grids of
+the SPD views (384 x 384, 1 thread) 1.03-1.15x faster than ray by ray on
+eye and shadow rays, and even (1.00-1.03x) on the 1.6M-triangle teapot,
+where whole packets lost (0.64x / 0.51x) before fine grids went lane by lane.
+``core.intersect`` / ``occluded`` take ``packets=True`` when asked; the
+renderer traces ray by ray (its statistics are per lattice point, and a
+packet's counts are not).
 
 Counters: each lane counts as a query and adds the voxels it visits (N_TS),
-the grids it enters (N_BIT) and the tests it makes (N_IT); the packet adds 1
-to STAT_PACKETS and its voxels, once each, to STAT_PACKET_STEPS.
+the grids it enters (N_BIT) and the tests it makes (N_IT), whether in the
+packet or in a walk of its own; the packet adds 1 to STAT_PACKETS and its
+voxels, once each, to STAT_PACKET_STEPS (none for the grids its lanes walk
+alone).
 """
 
 from __future__ import annotations
@@ -64,7 +76,7 @@ from core._jit import INLINE, JIT, KERNEL
 from core.accel._bvh_kernels import bvh_traverse
 from core.accel._prims import hit_cone, hit_sphere, hit_triangle_pre, woop_setup
 from core.accel._robust import SPAN_PAD, T_MARGIN, next_up, slab
-from core.accel._traverse import brute_any, brute_closest, grid_traverse, voxel_listed
+from core.accel._traverse import _next_stamp, brute_any, brute_closest, grid_traverse, grid_walk, voxel_listed
 from core.accel.layout import (
     KIND_BRUTE,
     KIND_GRID,
@@ -90,6 +102,10 @@ COHERENT_COS2 = COHERENT_COS * COHERENT_COS
 #: (``_tri_lanes``): for every triangle it was slower (0.56x against 0.71x);
 #: 8, 16 and never measured the same on the SPD teapot and tetra.
 VEC_LANES = 16
+#: ``_too_fine``: a child grid is entered as a packet only where its voxels
+#: hold at least this many of the entering lanes on average; finer ones are
+#: walked lane by lane (``grid_walk``).
+MIN_LANES_PER_VOXEL = 16.0
 
 
 @intrinsic
@@ -130,29 +146,30 @@ def new_packet(n_prims, n_grids):
 
 
 @njit(**INLINE)
-def coherent(pk, n):
-    """True if lanes 0..n-1 of ``pk`` (n >= 2) are worth one packet: every
-    direction within COHERENT_COS of their mean (a cone of ~11 degrees).
-    Any rays give the exact answer as a packet; incoherent ones only cost
-    more there than alone."""
+def coherent(d, i, n):
+    """True if rays i..i+n-1 of the directions ``d`` (float64 (m, 3), any
+    magnitudes; n >= 2) are worth one packet: every direction within
+    COHERENT_COS of their mean (a cone of ~11 degrees).  Any rays give the
+    exact answer as a packet; incoherent ones only cost more there than
+    alone.  Read from the caller's array, before any copy into lanes."""
     if n < 2:
         return False
     mx = 0.0
     my = 0.0
     mz = 0.0
-    for l in range(n):
-        dx = pk.d[0, l]
-        dy = pk.d[1, l]
-        dz = pk.d[2, l]
-        r = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
-        mx += dx * r
-        my += dy * r
-        mz += dz * r
+    for r in range(i, i + n):
+        dx = d[r, 0]
+        dy = d[r, 1]
+        dz = d[r, 2]
+        q = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+        mx += dx * q
+        my += dy * q
+        mz += dz * q
     mm = mx * mx + my * my + mz * mz
-    for l in range(n):
-        dx = pk.d[0, l]
-        dy = pk.d[1, l]
-        dz = pk.d[2, l]
+    for r in range(i, i + n):
+        dx = d[r, 0]
+        dy = d[r, 1]
+        dz = d[r, 2]
         c = dx * mx + dy * my + dz * mz
         if not (c > 0.0 and c * c >= COHERENT_COS2 * mm * (dx * dx + dy * dy + dz * dz)):
             return False
@@ -366,6 +383,52 @@ def _first_slice(acc, pk, depth, g, k, s, mask):
 
 
 @njit(**INLINE)
+def _too_fine(acc, pk, depth, g, u, v, mask):
+    """True when grid g's voxels are too fine for the lanes of ``mask`` (their
+    intervals in lane[depth]): where they enter it, their points span more
+    than popcount(mask) / MIN_LANES_PER_VOXEL of its voxels on axes u and v,
+    so a voxel would hold fewer lanes than that on average."""
+    ulo = vlo = INF
+    uhi = vhi = -INF
+    m = mask
+    while m != 0:
+        l = _ctz(m)
+        m &= m - 1
+        t = pk.lane[depth, 0, l]
+        pu = pk.o[u, l] + t * pk.d[u, l]
+        pv = pk.o[v, l] + t * pk.d[v, l]
+        ulo = min(ulo, pu)
+        uhi = max(uhi, pu)
+        vlo = min(vlo, pv)
+        vhi = max(vhi, pv)
+    cells = ((uhi - ulo) * acc.grid_cell[g, 3 + u] + 1.0) * ((vhi - vlo) * acc.grid_cell[g, 3 + v] + 1.0)
+    return cells * MIN_LANES_PER_VOXEL > _popcount(mask)
+
+
+@njit(**KERNEL)
+def _walk_lanes(geom, acc, scratch, pk, depth, g, mask, shadow):
+    """The lanes of ``mask`` through grid g one by one (``grid_walk``, each
+    over its interval lane[depth] and below its bound ``pk.hi``), each hit
+    merged into the lane's best by the tie rule: the mask of lanes that found
+    one.  One call per grid that ``_too_fine`` hands over, not inlined: the
+    scalar walk is inlined once, in grid_traverse."""
+    hits = 0
+    m = mask
+    while m != 0:
+        l = _ctz(m)
+        m &= m - 1
+        t, p = grid_walk(geom, acc, scratch, _next_stamp(scratch), pk.o[0, l], pk.o[1, l], pk.o[2, l],
+                         pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.hi[l], shadow,
+                         g, pk.lane[depth, 0, l], pk.lane[depth, 1, l])
+        if p >= 0 and (t < pk.t[l] or (t == pk.t[l] and p < pk.prim[l])):
+            pk.t[l] = t
+            pk.prim[l] = p
+            pk.hi[l] = next_up(t)  # inclusive from now on (tie rule)
+            hits |= _bit(l)
+    return hits
+
+
+@njit(**INLINE)
 def _strides(grid_res, g, k, u, v):
     """Cell-index strides of a step on axes k, u and v of grid g."""
     rx = grid_res[g, 0]
@@ -488,6 +551,12 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
                 pk.t[l] = INF
         return
     root = mg
+    if _too_fine(acc, pk, 0, 0, u, v, mg):
+        _walk_lanes(geom, acc, scratch, pk, 0, 0, mg, shadow)
+        for l in range(n):
+            if pk.prim[l] < 0:
+                pk.t[l] = INF
+        return  # (grid_walk counted the lanes' root entries)
 
     n_tri = 0
     n_sph = 0
@@ -642,6 +711,11 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
                     lane[depth + 1, 1, l] = c1
                     enter_mask |= _bit(l)
             if enter_mask == 0:
+                continue
+            if _too_fine(acc, pk, depth + 1, cg, u, v, enter_mask):
+                hits = _walk_lanes(geom, acc, scratch, pk, depth + 1, cg, enter_mask, shadow)
+                if shadow:
+                    done |= hits
                 continue
             f = frames[depth]
             f[0] = g

@@ -34,6 +34,10 @@ t_lim = min(grid exit, best hit) by more than a rounding margin (the best hit
 lay in the voxel just done; the margin keeps a voxel from being left early).
 t_lim follows every new best hit.
 
+``grid_traverse`` enters the root grid and hands the ray to ``grid_walk``,
+which traverses any grid of the hierarchy over a given interval (the packet
+traversal hands it the grids too fine for a packet, lane by lane).
+
 Frame layout (row d of the scratch stacks):
 
 - ``istack[d]``: grid id, voxel steps left on x, y, z, item cursor, item end,
@@ -204,6 +208,23 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     """Traverse the grid hierarchy ``acc``: (t, prim) of the nearest hit in
     (tmin, tmax), (inf, -1) on a miss.  With ``shadow`` true it returns at the
     first hit found (any hit), t and prim of that hit."""
+    # --- Enter the root grid.
+    ok, t0, t1 = slab(acc.grid_box, 0, ox, oy, oz, 1.0 / dx, 1.0 / dy, 1.0 / dz, tmin, tmax)
+    stamp = _next_stamp(scratch)  # every query takes one, hit or miss (skip_in_next_query)
+    scratch.counters[STAT_QUERIES] += 1
+    if not ok:
+        return INF, -1
+    return grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow, 0, t0, t1)
+
+
+@njit(**INLINE)
+def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow, g0, t_in, t_out):
+    """``grid_traverse`` from grid ``g0`` of the hierarchy, which the ray
+    crosses over [t_in, t_out] (its slab interval, inside [tmin, tmax]), with
+    mailbox stamp ``stamp`` (``_next_stamp``): the nearest hit (any hit with
+    ``shadow``) in (tmin, tmax) among g0's items and its children's, (inf, -1)
+    on a miss.  The packet traversal hands child grids to it lane by lane
+    (core.accel._packet)."""
     nt = geom.tri.shape[0]
     ns = geom.sph.shape[0]
     n_prims = nt + ns + geom.cone.shape[0]
@@ -217,8 +238,6 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     cell_start = acc.cell_start
     cell_bits = acc.cell_bits
     items = acc.items
-    stamp = _next_stamp(scratch)
-    cnt[STAT_QUERIES] += 1
     w = woop_setup(ox, oy, oz, dx, dy, dz)
     # Reciprocal directions: inf (of the sign of d) for 0.0 and -0.0.
     idx = 1.0 / dx
@@ -243,15 +262,12 @@ def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow
     n_empty = 0
     n_entries = 0
 
-    # --- Enter the root grid.
-    ok, t0, t1 = slab(grid_box, 0, ox, oy, oz, idx, idy, idz, tmin, tmax)
-    if not ok:
-        return INF, -1
-    g = 0
+    # --- Enter grid g0 (the root, for a whole query).
+    g = g0
     (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
-     steps_left) = _enter(acc, 0, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0)
-    t_lim = t1
-    t_vin = t0
+     steps_left) = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t_in)
+    t_lim = t_out
+    t_vin = t_in
     n_entries += 1
     depth = 0
     cursor = -1

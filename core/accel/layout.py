@@ -60,7 +60,8 @@ nothing per ray):
 - ``child_t``   float64 (G, 2): the ray interval [t0, t1] of each child grid
   the ray has screened but not yet entered (valid where ``mailbox`` holds
   the ray's stamp); t0 inf once it is entered or known missed.
-- ``ray_id``    int64 (1,): the stamp counter, advanced by every query.
+- ``ray_id``    int64 (1,): the stamp counter, advanced by every query and by every
+  lane a packet hands a grid to (core.accel._packet._walk_lanes).
 - ``istack``    int64 (STACK, 8) and ``fstack`` float64 (STACK, 8): traversal frames.
 - ``counters``  int64 (NSTATS,): the STAT_* counts below, summed over the
   chunk's queries.

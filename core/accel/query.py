@@ -106,6 +106,23 @@ def _unscaled(t, p, e):
     return t, p
 
 
+@njit(**INLINE)
+def _closest_each(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p):
+    """Nearest hits of rays i0..i1-1 ray by ray, straight from the arrays."""
+    for r in range(i0, i1):
+        dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
+        t, p = closest_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
+        out_t[r], out_p[r] = _unscaled(t, p, e)
+
+
+@njit(**INLINE)
+def _any_each(geom, acc, s, o, d, tmin, tmax, i0, i1, out):
+    """Any hits of rays i0..i1-1 ray by ray, straight from the arrays."""
+    for r in range(i0, i1):
+        dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
+        out[r] = any_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
+
+
 @njit(**KERNEL)
 def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t, out_p):
     """Nearest hits of rays i0..i1-1 with Scratch ``s`` and Packet ``pk`` (one
@@ -115,20 +132,15 @@ def _closest_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out_t
     arrays.  A plain function without reference counting, so the traversal
     inlines into its loop and nothing is counted per ray."""
     if not packets:
-        for r in range(i0, i1):
-            dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
-            t, p = closest_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
-            out_t[r], out_p[r] = _unscaled(t, p, e)
+        _closest_each(geom, acc, s, o, d, tmin, tmax, i0, i1, out_t, out_p)
         return
     for i in range(i0, i1, LANES):
         n = min(LANES, i1 - i)
+        if not coherent(d, i, n):
+            _closest_each(geom, acc, s, o, d, tmin, tmax, i, i + n, out_t, out_p)
+            continue
         _load(pk, es, o, d, tmin, tmax, i, n)
-        if coherent(pk, n):
-            packet_hits(geom, acc, s, pk, n, False)
-        else:
-            for l in range(n):
-                pk.t[l], pk.prim[l] = closest_hit(geom, acc, s, pk.o[0, l], pk.o[1, l], pk.o[2, l],
-                                                  pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l])
+        packet_hits(geom, acc, s, pk, n, False)
         for l in range(n):
             out_t[i + l], out_p[i + l] = _unscaled(pk.t[l], pk.prim[l], es[l])
 
@@ -192,21 +204,17 @@ def _closest_all_packets(geom, acc, n_prims, n_grids, o, d, tmin, tmax, chunk, o
 def _any_rays(geom, acc, s, pk, es, o, d, tmin, tmax, i0, i1, packets, out):
     """Any hits of rays i0..i1-1 (as ``_closest_rays``)."""
     if not packets:
-        for r in range(i0, i1):
-            dx, dy, dz, lo, hi, e = _scaled(d[r, 0], d[r, 1], d[r, 2], tmin[r], tmax[r])
-            out[r] = any_hit(geom, acc, s, o[r, 0], o[r, 1], o[r, 2], dx, dy, dz, lo, hi)
+        _any_each(geom, acc, s, o, d, tmin, tmax, i0, i1, out)
         return
     for i in range(i0, i1, LANES):
         n = min(LANES, i1 - i)
+        if not coherent(d, i, n):
+            _any_each(geom, acc, s, o, d, tmin, tmax, i, i + n, out)
+            continue
         _load(pk, es, o, d, tmin, tmax, i, n)
-        if coherent(pk, n):
-            packet_hits(geom, acc, s, pk, n, True)
-            for l in range(n):
-                out[i + l] = pk.prim[l] >= 0
-        else:
-            for l in range(n):
-                out[i + l] = any_hit(geom, acc, s, pk.o[0, l], pk.o[1, l], pk.o[2, l],
-                                     pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l])
+        packet_hits(geom, acc, s, pk, n, True)
+        for l in range(n):
+            out[i + l] = pk.prim[l] >= 0
 
 
 @njit(**JIT)

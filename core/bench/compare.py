@@ -64,6 +64,7 @@ def comparators(tuned: dict | None = None) -> tuple:
         ("regular_axis_8", "regular", {"resolution": "axis", "density": 8.0}, False),
         ("regular_axis_1_packets", "regular", {"resolution": "axis", "density": 1.0}, True),
         ("adaptive", "adaptive", dict(PAPER), False),
+        ("adaptive_packets", "adaptive", dict(PAPER), True),
         ("adaptive_tuned", "adaptive", dict(tuned or TUNED), False),
         ("adaptive_tuned_packets", "adaptive", dict(tuned or TUNED), True),
         ("bvh", "bvh", {}, False),

@@ -65,15 +65,20 @@ def views(scene):
 def test_packets_nearest_and_shadow_hits_equal_brute_force(name, kind, params):
     scene = SCENES[name]
     accel = build_accel(scene, kind, **params)
-    for eye, at in views(scene):
-        o, d = block_rays(eye, at)
+    packet_steps = 0
+    blocked, shadow_rays = 0, 0
+    # A wide view (packets wider than many voxels: grids walked lane by lane,
+    # _packet._too_fine) and a narrow one (grids walked as packets).
+    for eye, at, fov in ((eye, at, fov) for fov in (0.9, 0.9 / 8) for eye, at in views(scene)):
+        o, d = block_rays(eye, at, fov=fov)
         tb, pb = intersect_prims(scene, BRUTE[name], o, d)
         c = np.zeros(NSTATS, np.int64)
         t, p = intersect_prims(scene, accel, o, d, counters=c, packets=True)
         assert np.array_equal(p, pb) and np.array_equal(t, tb), f"{np.sum((p != pb) | (t != tb))} rays differ"
         assert c[STAT_QUERIES] == len(o)
         if kind != "bvh":
-            assert c[STAT_PACKETS] > 0 and c[STAT_PACKET_STEPS] > 0
+            assert c[STAT_PACKETS] > 0
+        packet_steps += c[STAT_PACKET_STEPS]
         # Shadow rays from the hits (moved off along the ray) to a light
         # inside the scene's box, and the same rays reversed.
         hit = pb >= 0
@@ -84,7 +89,9 @@ def test_packets_nearest_and_shadow_hits_equal_brute_force(name, kind, params):
             want = occluded(scene, BRUTE[name], so, sdir, 1e-6, 1.0 - 1e-6)
             got = occluded(scene, accel, so, sdir, 1e-6, 1.0 - 1e-6, packets=True)
             assert np.array_equal(got, want)
-            assert 0 < want.sum() < len(want)  # the test has both kinds of answer
+            blocked, shadow_rays = blocked + want.sum(), shadow_rays + len(want)
+    assert 0 < blocked < shadow_rays  # the test has both kinds of answer
+    assert (packet_steps > 0) == (kind != "bvh")  # the grids' packets walked voxels themselves
 
 
 @pytest.mark.parametrize("kind,params", ACCELS[:3])
@@ -139,3 +146,27 @@ def test_packet_counters_do_not_depend_on_threads():
     assert np.array_equal(got[0], got[1])
     assert got[0][STAT_PACKETS] == len(o) // LANES
     assert got[0][STAT_TESTS_TRI] >= int(np.sum(p >= 0))
+
+
+def test_a_grid_is_too_fine_for_a_packet_where_its_voxels_hold_few_lanes():
+    """``_too_fine``: the lanes' entry points span the grid's voxels on the
+    packet's two cross axes; fewer than MIN_LANES_PER_VOXEL lanes a voxel
+    on average and the grid is walked lane by lane."""
+    from core.accel._packet import MIN_LANES_PER_VOXEL, _too_fine, new_packet
+
+    accel = build_accel(SCENES["uniform"], "regular").arrays
+    cs = accel.grid_cell[0, :3]
+    pk = new_packet(0, 0)
+    side = 8
+    full = (1 << LANES) - 1 if LANES < 64 else -1
+    for spread, lanes_per_voxel in ((0.0, LANES), (1.0, LANES / 4), (3.0, LANES / 16), (7.0, LANES / 64)):
+        # An 8 x 8 square of points across `spread` voxels on x and y, rays along +z.
+        g = np.linspace(0.0, spread, side)
+        pk.o[0, :] = np.repeat(g, side) * cs[0]
+        pk.o[1, :] = np.tile(g, side) * cs[1]
+        pk.o[2, :] = 0.0
+        pk.d[:, :] = np.array([[0.0], [0.0], [1.0]])
+        pk.lane[1, 0, :] = 0.0
+        assert _too_fine(accel, pk, 1, 0, 0, 1, full) == (lanes_per_voxel < MIN_LANES_PER_VOXEL), spread
+        # One lane alone is never spread over voxels, but is fewer than the minimum.
+        assert _too_fine(accel, pk, 1, 0, 0, 1, 1) == (1 < MIN_LANES_PER_VOXEL)

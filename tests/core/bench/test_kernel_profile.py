@@ -23,8 +23,8 @@ def test_lines_get_their_function_and_labelled_block():
     step = next(i for i, l in enumerate(lines, 1) if "steps_left -= 1" in l)
     child = next(i for i, l in enumerate(lines, 1) if "ok, c0, c1 = slab(" in l)
     setup = next(i for i, l in enumerate(lines, 1) if "int((p - lo) * inv_cs)" in l)
-    assert blocks.label("_traverse.py", step) == "grid_traverse: Voxel done"
-    assert blocks.label("_traverse.py", child) == "grid_traverse: A child grid"
+    assert blocks.label("_traverse.py", step) == "grid_walk: Voxel done"
+    assert blocks.label("_traverse.py", child) == "grid_walk: A child grid"
     assert blocks.label("_traverse.py", setup) == "_axis_setup"
     assert blocks.source("_traverse.py", step) == "steps_left -= 1"
 
@@ -35,7 +35,7 @@ def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(caps
     samples, outside = re.search(r"(\d+) samples, ([\d.]+)% outside the kernel", out).groups()
     assert int(samples) > 1000 and float(outside) < 20  # 2 s at 4 kHz, nearly all in the kernel
     blocks = _table(out, "function: block")
-    assert blocks["hit_triangle_pre"] > 2 and blocks["grid_traverse: Voxel done"] > 2
+    assert blocks["hit_triangle_pre"] > 2 and blocks["grid_walk: Voxel done"] > 2
     assert 80 < sum(blocks.values()) <= 100.05
     assert 80 < sum(_table(out, "part").values()) <= 100.05
     listed = re.findall(r"^\| [\d.]+% \| (\w+\.py):(\d+) \|", out, re.M)
