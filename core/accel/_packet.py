@@ -21,14 +21,15 @@ per lane of an int64):
   is pushed, and the packet walks the child's slices with those lanes alone.
 
 A grid too fine for the packet is not walked as one (``_too_fine``): where
-the lanes enter it, their points span its voxels on u and v, and when a
-voxel would hold fewer than MIN_LANES_PER_VOXEL of them on average, each
-lane walks that grid and its children alone (``_walk_lanes``: the scalar
-traversal's ``grid_walk`` from that grid, over the lane's own interval,
-below its best hit), and the packet goes on with the grid's next item.  The
-root grid too: then the whole packet goes lane by lane.  Slices of a grid
-whose voxels hold one or two lanes cost more than the scalar DDA's steps;
-fine leaf grids and large scenes are where packets used to lose.
+the lanes enter it and where they leave it, their points span its voxels on
+u and v, and when a voxel would hold fewer than MIN_LANES_PER_VOXEL of them
+on average, each lane walks that grid and its children alone
+(``_walk_lanes``: the scalar traversal's ``grid_walk`` from that grid, over
+the lane's own interval, below its best hit), and the packet goes on with
+the grid's next item.  The root grid too: then the whole packet goes lane
+by lane.  Slices of a grid whose voxels hold one or two lanes cost more
+than the scalar DDA's steps; fine leaf grids and large scenes are where
+packets used to lose.
 
 A lane is finished in a grid once the slice it would enter next starts
 beyond min(grid exit, best hit) by more than T_MARGIN (core.accel._robust:
@@ -385,23 +386,26 @@ def _first_slice(acc, pk, depth, g, k, s, mask):
 @njit(**INLINE)
 def _too_fine(acc, pk, depth, g, u, v, mask):
     """True when grid g's voxels are too fine for the lanes of ``mask`` (their
-    intervals in lane[depth]): where they enter it, their points span more
-    than popcount(mask) / MIN_LANES_PER_VOXEL of its voxels on axes u and v,
-    so a voxel would hold fewer lanes than that on average."""
-    ulo = vlo = INF
-    uhi = vhi = -INF
-    m = mask
-    while m != 0:
-        l = _ctz(m)
-        m &= m - 1
-        t = pk.lane[depth, 0, l]
-        pu = pk.o[u, l] + t * pk.d[u, l]
-        pv = pk.o[v, l] + t * pk.d[v, l]
-        ulo = min(ulo, pu)
-        uhi = max(uhi, pu)
-        vlo = min(vlo, pv)
-        vhi = max(vhi, pv)
-    cells = ((uhi - ulo) * acc.grid_cell[g, 3 + u] + 1.0) * ((vhi - vlo) * acc.grid_cell[g, 3 + v] + 1.0)
+    intervals in lane[depth]): where they enter it or where they leave it
+    (rays from one eye spread as they go), their points span more than
+    popcount(mask) / MIN_LANES_PER_VOXEL of its voxels on axes u and v, so a
+    voxel would hold fewer lanes than that on average."""
+    cells = 0.0
+    for end in range(2):
+        ulo = vlo = INF
+        uhi = vhi = -INF
+        m = mask
+        while m != 0:
+            l = _ctz(m)
+            m &= m - 1
+            t = pk.lane[depth, end, l]
+            pu = pk.o[u, l] + t * pk.d[u, l]
+            pv = pk.o[v, l] + t * pk.d[v, l]
+            ulo = min(ulo, pu)
+            uhi = max(uhi, pu)
+            vlo = min(vlo, pv)
+            vhi = max(vhi, pv)
+        cells = max(cells, ((uhi - ulo) * acc.grid_cell[g, 3 + u] + 1.0) * ((vhi - vlo) * acc.grid_cell[g, 3 + v] + 1.0))
     return cells * MIN_LANES_PER_VOXEL > _popcount(mask)
 
 

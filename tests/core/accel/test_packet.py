@@ -149,9 +149,9 @@ def test_packet_counters_do_not_depend_on_threads():
 
 
 def test_a_grid_is_too_fine_for_a_packet_where_its_voxels_hold_few_lanes():
-    """``_too_fine``: the lanes' entry points span the grid's voxels on the
-    packet's two cross axes; fewer than MIN_LANES_PER_VOXEL lanes a voxel
-    on average and the grid is walked lane by lane."""
+    """``_too_fine``: the lanes' entry (or exit) points span the grid's
+    voxels on the packet's two cross axes; fewer than MIN_LANES_PER_VOXEL
+    lanes a voxel on average and the grid is walked lane by lane."""
     from core.accel._packet import MIN_LANES_PER_VOXEL, _too_fine, new_packet
 
     accel = build_accel(SCENES["uniform"], "regular").arrays
@@ -167,6 +167,11 @@ def test_a_grid_is_too_fine_for_a_packet_where_its_voxels_hold_few_lanes():
         pk.o[2, :] = 0.0
         pk.d[:, :] = np.array([[0.0], [0.0], [1.0]])
         pk.lane[1, 0, :] = 0.0
+        pk.lane[1, 1, :] = 5.0
         assert _too_fine(accel, pk, 1, 0, 0, 1, full) == (lanes_per_voxel < MIN_LANES_PER_VOXEL), spread
         # One lane alone is never spread over voxels, but is fewer than the minimum.
         assert _too_fine(accel, pk, 1, 0, 0, 1, 1) == (1 < MIN_LANES_PER_VOXEL)
+        # The same square where the rays leave, from one point where they enter.
+        pk.d[0, :], pk.d[1, :] = pk.o[0, :] / 5.0, pk.o[1, :] / 5.0
+        pk.o[:2, :] = 0.0
+        assert _too_fine(accel, pk, 1, 0, 0, 1, full) == (lanes_per_voxel < MIN_LANES_PER_VOXEL), spread
