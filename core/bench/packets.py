@@ -16,7 +16,6 @@ them and their lanes walked alone, core.accel._packet._too_fine).
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
@@ -81,20 +80,9 @@ def report(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    from core.bench.primary import load_bench_scene
+    from core.bench.primary import scenes_main
 
-    ap = argparse.ArgumentParser(prog="python -m core.bench.packets", description=__doc__.split("\n\n")[0])
-    ap.add_argument("scenes", nargs="+", help="SPD names, scene files or generator:size (teapot:160)")
-    ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
-    ap.add_argument("--size", type=int, default=384, help="eye rays per side (default 384)")
-    ap.add_argument("--repeats", type=int, default=7, help="alternating rounds, the fastest kept (default 7)")
-    args = ap.parse_args(argv)
-    rows = []
-    for name in args.scenes:
-        rows += scene_rows(name, load_bench_scene(name)[0], args.accel, args.size, args.repeats)
-    print(report(rows))
-    return 0
-
+    return scenes_main(argv, "python -m core.bench.packets", __doc__, scene_rows, report, size=384, repeats=7)
 
 if __name__ == "__main__":
     sys.exit(main())

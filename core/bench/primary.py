@@ -85,6 +85,29 @@ def load_bench_scene(name: str, *, quick: bool = False):
     return generate(gen, size), f"generated {gen}" + ("" if size is None else f" size {size}")
 
 
+def scenes_main(argv, prog: str, doc: str, scene_rows, report, *, size: int, repeats: int, extra=()) -> int:
+    """The command line of a per-scene bench (``python -m core.bench.warmth``,
+    ``core.bench.packets``): scenes, ``--accel``, ``--size``, ``--repeats`` and
+    the ``extra`` options ((flag, type, default, help) each); prints
+    ``report(rows)`` of ``scene_rows(name, scene, accel, size, *extras, repeats)``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
+    ap.add_argument("scenes", nargs="+", help="SPD names, scene files or generator:size (teapot:160)")
+    ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
+    ap.add_argument("--size", type=int, default=size, help=f"eye rays per side (default {size})")
+    for flag, kind, default, text in extra:
+        ap.add_argument(flag, type=kind, default=default, help=f"{text} (default {default})")
+    ap.add_argument("--repeats", type=int, default=repeats, help=f"alternating rounds, the fastest kept (default {repeats})")
+    args = ap.parse_args(argv)
+    extras = [getattr(args, flag.lstrip("-").replace("-", "_")) for flag, *_ in extra]
+    rows = []
+    for name in args.scenes:
+        rows += scene_rows(name, load_bench_scene(name)[0], args.accel, args.size, *extras, args.repeats)
+    print(report(rows))
+    return 0
+
+
 def machine() -> dict:
     """CPU model (from /proc/cpuinfo), logical CPUs, numba threads, versions."""
     model = platform.processor() or platform.machine()

@@ -21,7 +21,6 @@ Where counts are alike and times are not, the difference is waiting on memory
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
@@ -79,21 +78,10 @@ def report(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    from core.bench.primary import load_bench_scene
+    from core.bench.primary import scenes_main
 
-    ap = argparse.ArgumentParser(prog="python -m core.bench.warmth", description=__doc__.split("\n\n")[0])
-    ap.add_argument("scenes", nargs="+", help="SPD names, scene files or generator:size (teapot:160)")
-    ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
-    ap.add_argument("--size", type=int, default=256, help="eye rays per side (default 256)")
-    ap.add_argument("--rays", type=int, default=65536, help="rays of a warm batch (default 65536)")
-    ap.add_argument("--repeats", type=int, default=5, help="alternating rounds, the fastest kept (default 5)")
-    args = ap.parse_args(argv)
-    rows = []
-    for name in args.scenes:
-        rows += scene_rows(name, load_bench_scene(name)[0], args.accel, args.size, args.rays, args.repeats)
-    print(report(rows))
-    return 0
-
+    return scenes_main(argv, "python -m core.bench.warmth", __doc__, scene_rows, report, size=256, repeats=5,
+                       extra=[("--rays", int, 65536, "rays of a warm batch")])
 
 if __name__ == "__main__":
     sys.exit(main())
