@@ -110,3 +110,21 @@ def mixed_scene(camera=None, lights=((4.0, -3.0, 5.0, 1.0, 1.0, 1.0), (-3.0, -2.
         background=(0.1, 0.2, 0.4),
         camera=camera or Camera(eye=(0.3, -6.0, 2.0), at=(0.0, 0.0, -0.3), up=(0, 0, 1), angle=45.0, hither=0.01, width=23, height=19),
     )
+
+
+def block_rays(eye, at, n=48, fov=0.9, block=8):
+    """Eye rays of an n x n view from ``eye`` towards ``at``, in ``block`` x
+    ``block`` tiles (the order packets want)."""
+    eye = np.asarray(eye, float)
+    fwd = np.asarray(at, float) - eye
+    fwd /= np.linalg.norm(fwd)
+    up = np.array([0.0, 0.0, 1.0]) if abs(fwd[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    ii, jj = np.meshgrid(np.arange(n), np.arange(n))
+    order = np.lexsort(((ii % block).ravel(), (jj % block).ravel(), (ii // block).ravel(), (jj // block).ravel()))
+    s = (np.arange(n) - (n - 1) / 2) / n * fov
+    d = fwd[None] + s[ii.ravel()][:, None] * right[None] - s[jj.ravel()][:, None] * up[None]
+    d = np.ascontiguousarray(d[order])
+    return np.ascontiguousarray(np.broadcast_to(eye, d.shape)), d

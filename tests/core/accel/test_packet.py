@@ -11,7 +11,7 @@ from core.accel import build_accel
 from core.accel.layout import LANES, NSTATS, STAT_PACKET_STEPS, STAT_PACKETS, STAT_QUERIES, STAT_TESTS_TRI
 from core.accel.query import intersect_prims, occluded
 from core.render.tiles import num_threads
-from tests.core.shared import random_rays, random_scene
+from tests.core.shared import block_rays, random_rays, random_scene
 
 ACCELS = (
     ("regular", {}),
@@ -19,24 +19,6 @@ ACCELS = (
     ("adaptive", {"max_levels": 3, "max_objects": 4}),
     ("bvh", {}),
 )
-
-
-def block_rays(eye, at, n=48, fov=0.9, block=8):
-    """Eye rays of an n x n view from ``eye`` towards ``at``, in ``block`` x
-    ``block`` tiles (the order packets want)."""
-    eye = np.asarray(eye, float)
-    fwd = np.asarray(at, float) - eye
-    fwd /= np.linalg.norm(fwd)
-    up = np.array([0.0, 0.0, 1.0]) if abs(fwd[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    right = np.cross(fwd, up)
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    ii, jj = np.meshgrid(np.arange(n), np.arange(n))
-    order = np.lexsort(((ii % block).ravel(), (jj % block).ravel(), (ii // block).ravel(), (jj // block).ravel()))
-    s = (np.arange(n) - (n - 1) / 2) / n * fov
-    d = fwd[None] + s[ii.ravel()][:, None] * right[None] - s[jj.ravel()][:, None] * up[None]
-    d = np.ascontiguousarray(d[order])
-    return np.ascontiguousarray(np.broadcast_to(eye, d.shape)), d
 
 
 def scenes():

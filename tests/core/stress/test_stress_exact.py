@@ -24,6 +24,7 @@ from core.bench.stress import (
     stress_rays,
 )
 from core.scene.stress_scenes import STRESS_SCENES, coincident
+from tests.core.shared import block_rays
 
 #: The 100k coincident triangles get their own test with a handful of rays.
 CASES = [c for c in STRESS_SCENES if c != "coincident"]
@@ -57,6 +58,36 @@ def test_every_accel_equals_brute_force(built_cases, case):
         assert np.array_equal(p, ref_p) and np.array_equal(t, ref_t), f"{case}/{label}: not bit-identical"
         # Any-hit agrees with nearest-hit on the same rays.
         assert np.array_equal(occluded(scene, st, rays.o, rays.d, rays.tmin), ref_p >= 0), f"{case}/{label}"
+
+
+def _views(scene):
+    """Eye rays in 8 x 8 tiles (packets) from outside and from inside the
+    scene's box, wide and narrow: (origins, directions)."""
+    b = scene.bounds()
+    c = 0.5 * (b[:3] + b[3:])
+    ext = float(np.max(b[3:] - b[:3])) or max(1.0, float(np.max(np.abs(c))))
+    for eye, at in ((c + np.array([1.3, -1.1, 0.7]) * ext, c),
+                    (c + np.array([-0.2, 0.1, 0.05]) * ext, c + np.array([0.3, 0.2, -0.1]) * ext)):
+        for fov in (0.9, 0.05):
+            yield block_rays(eye, at, n=32, fov=fov)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_packets_equal_brute_force(built_cases, case):
+    """Packets (core.accel._packet), with the grids too fine for them walked
+    lane by lane, on the suite's rays and on coherent views of each stress
+    scene: bit for bit brute force's answers."""
+    scene, built, rays = built_cases(case)
+    batches = [(rays.o, rays.d, rays.tmin)] + [(o, d, np.zeros(len(o))) for o, d in _views(scene)]
+    for o, d, tmin in batches:
+        ref_t, ref_p = intersect_prims(scene, built["brute"], o, d, tmin)
+        for label, st in built.items():
+            if int(st.arrays.kind[0]) != KIND_GRID:
+                continue
+            t, p = intersect_prims(scene, st, o, d, tmin, packets=True)
+            assert np.array_equal(p, ref_p) and np.array_equal(t, ref_t), \
+                f"{case}/{label}: {np.sum((p != ref_p) | (t != ref_t))} of {len(o)} rays differ"
+            assert np.array_equal(occluded(scene, st, o, d, tmin, packets=True), ref_p >= 0), f"{case}/{label}"
 
 
 @pytest.mark.parametrize("case", CASES)
