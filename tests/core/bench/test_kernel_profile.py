@@ -43,13 +43,15 @@ def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(caps
 
 
 def test_a_profile_of_a_render_splits_into_traversal_tests_and_the_rest(capsys):
-    assert kernel_profile.main(["tetra:3", "--query", "render", "--size", "48", "--seconds", "2", "--top", "5"]) == 0
+    assert kernel_profile.main(["tetra:3", "--query", "render", "--size", "96", "--seconds", "2", "--top", "5"]) == 0
     out = capsys.readouterr().out
     assert re.search(r"render: \d+ calls of \d+ rays", out)
+    outside = float(re.search(r"samples, ([\d.]+)% outside the kernel", out).group(1))
+    assert outside < 50  # a render call's Python set-up is outside
     parts = _table(out, "part")
     assert set(parts) == {"traversal", "primitive tests", kernel_profile.OTHER_PART}
     assert all(share > 1 for share in parts.values())  # a render traverses, tests and shades
-    assert 80 < sum(parts.values()) <= 100.05
+    assert abs(sum(parts.values()) + outside - 100) < 0.2  # every sample once (rows rounded to 0.1)
     blocks = _table(out, "function: block")
-    assert 80 < sum(blocks.values()) <= 100.05
+    assert abs(sum(blocks.values()) + outside - 100) < 0.05 * len(blocks) + 0.1
     assert any(label.startswith("_trace_tree") for label in blocks)  # the ray tree's own lines are found
