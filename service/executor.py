@@ -137,9 +137,8 @@ class EmbeddedExecutor:
     def cancel(self, rid: str) -> bool:
         """Mark ``rid`` cancelled; its tiles not yet started are skipped."""
         self._cancelled.add(rid)
-        ok = self.store.transition(rid, Status.CANCELLED, LIVE)
+        ok = self.store.transition(rid, Status.CANCELLED, LIVE, finished=time.time())
         if ok:
-            self.store.update_render(rid, finished=time.time())
             self.metrics.render(Status.CANCELLED)
             self._not_waiting(rid)
         return ok
@@ -185,8 +184,7 @@ class EmbeddedExecutor:
             self._not_waiting(rid)
 
     def _fail(self, rid: str, reason: str) -> None:
-        if self.store.transition(rid, Status.FAILED, LIVE):
-            self.store.update_render(rid, error=reason, finished=time.time())
+        if self.store.transition(rid, Status.FAILED, LIVE, error=reason, finished=time.time()):
             self.metrics.render(Status.FAILED)
 
     def _render(self, rid: str, sid: str, plan: RenderPlan) -> None:
@@ -250,8 +248,7 @@ class EmbeddedExecutor:
         store.put_png(rid, writer.data())
         store.drop_tiles(rid)
         store.update_render(rid, stats=stats, workers={"embedded": len(tiles)}, stitch_s=time.perf_counter() - t0)
-        if store.transition(rid, Status.DONE, (Status.STITCHING,)):
-            store.update_render(rid, finished=time.time())
+        if store.transition(rid, Status.DONE, (Status.STITCHING,), finished=time.time()):
             self.metrics.render(Status.DONE)
 
     def _unit(self, rid, unit, rects, scene, accel, camera, options) -> bool:

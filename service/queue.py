@@ -139,10 +139,9 @@ class RQExecutor:
     def cancel(self, rid: str) -> bool:
         """Mark ``rid`` cancelled and empty its todo list; its slots stop after
         the tile they are tracing, queued slots return at once."""
-        ok = self.store.transition(rid, Status.CANCELLED, LIVE)
+        ok = self.store.transition(rid, Status.CANCELLED, LIVE, finished=time.time())
         if ok:
             keys = self.store.render_keys(rid)
-            self.store.update_render(rid, finished=time.time())
             self.redis.delete(keys["todo"])
             self.redis.srem(keys["active"], rid)
             self.metrics.render("cancelled")
@@ -188,8 +187,7 @@ class RQExecutor:
         if lost > self.settings.max_attempts:
             reason = (f"{name} was lost {lost} times ({why}): the workers running it died, "
                       "killed or out of memory; check the workers' logs and memory, then render again")
-            if self.store.transition(rid, Status.FAILED, LIVE):
-                self.store.update_render(rid, error=reason, finished=time.time())
+            if self.store.transition(rid, Status.FAILED, LIVE, error=reason, finished=time.time()):
                 self.metrics.render("failed")
             self.redis.srem(keys["active"], rid)
             return False
@@ -231,8 +229,7 @@ class RQExecutor:
         stranded = self._stranded(now) if renders else None
         for raw in renders:
             rid = raw.decode()
-            if stranded and self.store.transition(rid, Status.FAILED, LIVE):
-                self.store.update_render(rid, error=stranded, finished=now)
+            if stranded and self.store.transition(rid, Status.FAILED, LIVE, error=stranded, finished=now):
                 self.metrics.render("failed")
                 self.redis.srem(active, rid)
                 continue

@@ -18,12 +18,17 @@ import time
 import numpy as np
 
 from service.schemas import CameraPublic, RenderPublic, Timings
-from worker.protocol import TRANSITION_LUA, RedisKeys, Status, decode_tile, spec_to_json
+from worker.protocol import TRANSITION_LUA, RedisKeys, Status, decode_tile, spec_to_json, transition_args
 
 _JSON_FIELDS = ("accel", "camera", "stats", "workers")
 _FLOAT_FIELDS = ("created", "first_start", "last_progress", "finished", "build_s", "trace_s", "stitch_s",
                  "accel_build_s")
 _INT_FIELDS = ("tiles_total", "width", "height", "tile_size")
+
+
+def _flat(fields: dict) -> dict:
+    """Render state fields as the Redis hash holds them (JSON where structured)."""
+    return {k: json.dumps(v) if k in _JSON_FIELDS else v for k, v in fields.items()}
 
 
 def _cache_view(state: dict) -> tuple[bool | None, float]:
@@ -173,11 +178,12 @@ class MemoryStore:
                 return None
             return dict(r["state"], tiles_done=len(r["done"]))
 
-    def transition(self, rid: str, new: str, allowed) -> bool:
+    def transition(self, rid: str, new: str, allowed, **fields) -> bool:
         with self._lock:
             state = self._renders[rid]["state"]
             if state["status"] in allowed:
                 state["status"] = new
+                state.update(fields)
                 return True
             return False
 
@@ -353,12 +359,11 @@ class RedisStore:
         state["tiles_done"] = int(n_done)
         return state
 
-    def transition(self, rid: str, new: str, allowed) -> bool:
-        return bool(self._transition(keys=[self.render_key(rid)], args=[new, *allowed]))
+    def transition(self, rid: str, new: str, allowed, **fields) -> bool:
+        return bool(self._transition(keys=[self.render_key(rid)], args=transition_args(new, allowed, _flat(fields))))
 
     def update_render(self, rid: str, **fields) -> None:
-        flat = {k: json.dumps(v) if k in _JSON_FIELDS else v for k, v in fields.items()}
-        self.redis.hset(self.render_key(rid), mapping=flat)
+        self.redis.hset(self.render_key(rid), mapping=_flat(fields))
 
     def partial_tiles(self, rid: str) -> list[tuple]:
         keys = self.render_keys(rid)

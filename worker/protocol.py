@@ -85,18 +85,35 @@ LIVE = (Status.QUEUED.value, Status.BUILDING.value, Status.TRACING.value, Status
 #: Statuses a render ends in.
 TERMINAL = (Status.DONE.value, Status.FAILED.value, Status.CANCELLED.value)
 
-#: Atomic status change: KEYS[1] render state hash, ARGV[1] new status, ARGV[2:]
-#: the statuses it may change from.  Returns 1 when it changed.
+#: Atomic status change: KEYS[1] render state hash; ARGV (``transition_args``):
+#: the new status, the count k of statuses it may change from, those k, then
+#: field / value pairs written with the status.  Returns 1 when it changed.
+#: The fields go in the same step, so no reader sees a render ``failed``
+#: without its ``error``.
 TRANSITION_LUA = """
 local cur = redis.call('HGET', KEYS[1], 'status')
-for i = 2, #ARGV do
+local k = tonumber(ARGV[2])
+for i = 3, 2 + k do
   if cur == ARGV[i] then
     redis.call('HSET', KEYS[1], 'status', ARGV[1])
+    for j = 3 + k, #ARGV - 1, 2 do
+      redis.call('HSET', KEYS[1], ARGV[j], ARGV[j + 1])
+    end
     return 1
   end
 end
 return 0
 """
+
+
+def transition_args(new: str, allowed, fields: dict | None = None) -> list:
+    """ARGV of ``TRANSITION_LUA``: to ``new`` from any of ``allowed``, writing
+    ``fields`` (name -> str, bytes or number) with it."""
+    allowed = list(allowed)
+    args = [new, len(allowed), *allowed]
+    for name, value in (fields or {}).items():
+        args += [name, value]
+    return args
 
 
 # -- key names --------------------------------------------------------------------

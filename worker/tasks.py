@@ -37,7 +37,7 @@ from core import AdagridError, Cancelled
 from worker.lease import LeaseKeeper
 from worker.protocol import (LIVE, LRU, STITCH_FUNC, TERMINAL, TRACE_FUNC, TRANSITION_LUA, SpecError, Status,
                              build_fields, camera_from_dict, decode_tile, encode_tile, job_options, job_ttl_s,
-                             render_field, spec_from_json, tile_fields)
+                             render_field, spec_from_json, tile_fields, transition_args)
 from worker.accels import fetch_or_build, record_owner
 
 log = logging.getLogger("adagrid.worker")
@@ -193,18 +193,15 @@ def _worker_name() -> str:
     return (job.worker_name if job is not None else None) or f"pid-{os.getpid()}"
 
 
-def _transition(redis, state_key: str, new: str, allowed, client=None) -> bool:
+def _transition(redis, state_key: str, new: str, allowed, client=None, fields=None) -> bool:
     script = redis.register_script(TRANSITION_LUA)
-    return bool(script(keys=[state_key], args=[new, *allowed], client=client))
+    return bool(script(keys=[state_key], args=transition_args(new, allowed, fields), client=client))
 
 
 def _fail(redis, spec: dict, reason: str) -> None:
     keys = spec["keys"]
-    if _transition(redis, keys["state"], Status.FAILED, LIVE):
-        pipe = redis.pipeline(transaction=True)
-        pipe.hset(keys["state"], mapping={"error": reason, "finished": time.time()})
-        _count(pipe, spec, {render_field(Status.FAILED): 1})
-        pipe.execute()
+    if _transition(redis, keys["state"], Status.FAILED, LIVE, fields={"error": reason, "finished": time.time()}):
+        _count(redis, spec, {render_field(Status.FAILED): 1})
     redis.srem(keys["active"], spec["render_id"])
 
 

@@ -143,3 +143,37 @@ def test_a_worker_refuses_another_versions_spec(redis, monkeypatch, job):
     assert status == b"failed" and b"the API and the worker run different versions" in error
     assert not redis.sismember(keys["active"], job.__name__)
     assert redis.llen(keys["todo"]) == 0  # nothing was traced or claimed
+
+
+def test_a_status_change_writes_its_fields_in_the_same_step(redis):
+    """TRANSITION_LUA sets the status and its fields together (a render is
+    never seen ``failed`` without its ``error``), and neither when the status
+    may not change; the in-memory store does the same."""
+    from service.store import MemoryStore
+
+    keys = RedisKeys(f"{RUN_PREFIX}proto:").render("atomic")
+    script = redis.register_script(protocol.TRANSITION_LUA)
+    redis.hset(keys["state"], mapping={"status": "tracing"})
+    args = protocol.transition_args(Status.FAILED, LIVE, {"error": "why", "finished": 12.5})
+    assert script(keys=[keys["state"]], args=args) == 1
+    assert redis.hmget(keys["state"], "status", "error", "finished") == [b"failed", b"why", b"12.5"]
+    # From a terminal status: nothing changes, the fields included.
+    again = protocol.transition_args(Status.CANCELLED, LIVE, {"error": "other", "finished": 99})
+    assert script(keys=[keys["state"]], args=again) == 0
+    assert redis.hmget(keys["state"], "status", "error", "finished") == [b"failed", b"why", b"12.5"]
+    # No fields: the status alone, as before.
+    redis.hset(keys["state"], mapping={"status": "queued"})
+    assert script(keys=[keys["state"]], args=protocol.transition_args(Status.BUILDING, (Status.QUEUED,))) == 1
+    assert redis.hget(keys["state"], "status") == b"building"
+
+    store = RedisStore(redis, f"{RUN_PREFIX}proto:", result_ttl_s=60)
+    redis.hset(store.render_key("atomic2"), mapping={"status": "tracing", "owner": "-"})
+    assert store.transition("atomic2", Status.FAILED, LIVE, error="stranded", finished=3.0)
+    assert redis.hmget(store.render_key("atomic2"), "status", "error") == [b"failed", b"stranded"]
+    memory = MemoryStore()
+    memory.create_render("m", {"status": "tracing", "owner": "-"})
+    assert not memory.transition("m", Status.DONE, (Status.STITCHING,), finished=1.0)
+    assert memory.render_state(None, "m").get("finished") is None
+    assert memory.transition("m", Status.FAILED, LIVE, error="e", finished=2.0)
+    state = memory.render_state(None, "m")
+    assert (state["status"], state["error"], state["finished"]) == ("failed", "e", 2.0)

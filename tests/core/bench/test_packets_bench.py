@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from core.bench import packets
 from core.scene import generators
 
@@ -13,7 +15,7 @@ def test_eye_and_shadow_rows_with_their_counts():
     eye, shadow = rows
     assert eye["n"] == 64 * 64 and shadow["n"] > 0
     for r in rows:
-        assert r["ray_ns"] > 0 and r["packet_ns"] > 0 and r["speedup"] == r["ray_ns"] / r["packet_ns"]
+        assert r["ray_ns"] > 0 and r["packet_ns"] > 0 and r["speedup"] == pytest.approx(r["ray_ns"] / r["packet_ns"])
         assert r["packet_tests"] > 0 and r["ray_tests"] > 0
     # A nearest-hit lane tests a superset of what the single ray tests
     # (core.accel._packet); an any-hit lane may stop at another first hit.
