@@ -329,7 +329,7 @@ class RedisStore:
     # renders
     def create_render(self, rid: str, state: dict, spec: dict) -> None:
         keys = self.render_keys(rid)
-        flat = {k: json.dumps(v) if k in _JSON_FIELDS else v for k, v in state.items() if v is not None}
+        flat = _flat({k: v for k, v in state.items() if v is not None})
         pipe = self.redis.pipeline(transaction=True)
         pipe.hset(keys["state"], mapping=flat)
         pipe.expire(keys["state"], self.ttl)
