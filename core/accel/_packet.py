@@ -103,9 +103,10 @@ COHERENT_COS2 = COHERENT_COS * COHERENT_COS
 #: (``_tri_lanes``): for every triangle it was slower (0.56x against 0.71x);
 #: 8, 16 and never measured the same on the SPD teapot and tetra.
 VEC_LANES = 16
-#: ``_too_fine``: a child grid is entered as a packet only where its voxels
-#: hold at least this many of the entering lanes on average; finer ones are
-#: walked lane by lane (``grid_walk``).
+#: ``_too_fine``: a grid (the root or a child) is walked as a packet only
+#: where its voxels hold at least this many of the entering lanes on average;
+#: finer ones are walked lane by lane (``_walk_lanes``).  8 lost on a fine
+#: regular grid, 32 lost the gains (benchmarks/PAPER_TABLES.md).
 MIN_LANES_PER_VOXEL = 16.0
 
 
