@@ -137,25 +137,28 @@ def test_adaptive_render_on_workers_equals_the_library_with_its_sampling_stats(c
 
 
 def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, workers, redis_db):
+    # Brute force on 820 spheres: a 32-pixel tile traces for longer than a batch
+    # aims at (Settings.tile_batch_s), so each worker claims one tile at a time
+    # and w1 holds some tile's lease most of the render. (With tiles much faster
+    # than a batch, one worker may claim every tile left at once.)
     buf = io.StringIO()
-    write_nff(sphereflake(2), buf)
+    write_nff(sphereflake(3), buf)
     data = buf.getvalue().encode()
     sid = upload(client, data)
-    body = {"accel": {"kind": "brute"}, "tile_size": 16, "camera": {"width": 128, "height": 128}}
+    body = {"accel": {"kind": "brute"}, "tile_size": 32, "camera": {"width": 256, "height": 256}}
     rid = client.post(f"/v1/scenes/{sid}/renders", json=body, headers=KEY_A).json()["render_id"]
-    lease = f"{PREFIX}render:{rid}:lease:"
+    base = f"{PREFIX}render:{rid}"
 
     # Once some tiles are done, kill w1 while it holds the lease of a tile, i.e. in the middle of tracing it.
     deadline, victim = time.monotonic() + 60, None
     while victim is None and time.monotonic() < deadline:
-        if redis_db.scard(f"{PREFIX}render:{rid}:done") < 6:
-            time.sleep(0.002)
-            continue
-        for key in redis_db.scan_iter(f"{lease}*"):
-            if redis_db.get(key) == W1.encode() and not key.endswith(b"stitch"):
+        done, running = redis_db.pipeline().scard(f"{base}:done").smembers(f"{base}:running").execute()
+        tiles = sorted(u.decode() for u in running if u != b"stitch")
+        if done >= 6 and tiles:
+            holders = redis_db.mget([f"{base}:lease:{t}" for t in tiles])
+            victim = next((t for t, h in zip(tiles, holders) if h == W1.encode()), None)
+            if victim is not None:
                 workers.kill("w1")
-                victim = key.decode().rsplit(":", 1)[1]
-                break
         time.sleep(0.002)
     assert victim is not None, "w1 never took a tile"
     was_done = redis_db.sismember(f"{PREFIX}render:{rid}:done", victim)
@@ -166,7 +169,7 @@ def test_sigkilled_worker_mid_render_still_gives_the_identical_image(client, wor
     if not was_done:  # the usual case: the kill caught the tile half traced, so the watchdog re-ran it
         assert int(redis_db.hget(f"{PREFIX}render:{rid}:attempts", victim) or 0) >= 1
     scene = load_scene_bytes(data, "scene.nff")
-    cam = scene.camera.with_size(128, 128)
+    cam = scene.camera.with_size(256, 256)
     got = client.get(f"/v1/renders/{rid}/image.png", headers=KEY_A).content
     assert got == reference(data, "brute", cam)
 
