@@ -41,7 +41,7 @@ def scene_rows(name: str, scene, size: int, repeats: int) -> list[dict]:
     from core.accel.layout import NSTATS, STAT_GRID_ENTRIES, STAT_STEPS, STAT_TESTS_CONE, STAT_TESTS_SPHERE, STAT_TESTS_TRI
     from core.accel.query import intersect_prims
     from core.bench.compare import primary_rays
-    from core.bench.timing import best_of_alternating, seconds
+    from core.bench.timing import fastest_alternating
     from core.render.tiles import num_threads, scene_camera
 
     o, d = primary_rays(scene_camera(scene).with_size(size, size))
@@ -50,8 +50,8 @@ def scene_rows(name: str, scene, size: int, repeats: int) -> list[dict]:
     with num_threads(1):
         for accel in accels:
             intersect_prims(scene, accel, o[:64], d[:64])  # compile / load the kernel
-        runs = {k: (lambda a=a: seconds(lambda: intersect_prims(scene, a, o, d))[0]) for k, a in enumerate(accels)}
-        best = {k: min(r[k] for r in best_of_alternating(runs, repeats, 1)) for k in runs}
+        best = fastest_alternating({k: (lambda a=a: intersect_prims(scene, a, o, d)) for k, a in enumerate(accels)},
+                                   repeats)
         for k, (params, accel) in enumerate(zip(CONFIGS, accels)):
             c = np.zeros(NSTATS, np.int64)
             intersect_prims(scene, accel, o, d, counters=c)

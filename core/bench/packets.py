@@ -30,7 +30,7 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
     from core.accel.layout import NSTATS, STAT_PACKET_STEPS, STAT_TESTS_CONE, STAT_TESTS_SPHERE, STAT_TESTS_TRI
     from core.accel.query import intersect_prims, occluded
     from core.bench.compare import primary_rays, shadow_rays
-    from core.bench.timing import best_of_alternating, seconds
+    from core.bench.timing import fastest_alternating
     from core.render.tiles import num_threads, scene_camera
 
     accel = build_accel(scene, accel_kind)
@@ -58,8 +58,8 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
                 single, packed = (single,), (packed,)
             if not all(np.array_equal(a, b) for a, b in zip(single, packed)):
                 raise AdagridError(f"core.bench.packets: {name} {kind} rays: packets and single rays disagree")
-            runs = {packets: (lambda packets=packets: seconds(lambda: query(packets))[0]) for packets in (False, True)}
-            best = {k: min(r[k] for r in best_of_alternating(runs, repeats, 1)) for k in runs}
+            best = fastest_alternating({packets: (lambda packets=packets: query(packets)) for packets in (False, True)},
+                                       repeats)
             tests = {k: float(c[STAT_TESTS_TRI] + c[STAT_TESTS_SPHERE] + c[STAT_TESTS_CONE]) / n for k, c in counts.items()}
             rows.append({"scene": name, "rays": kind, "n": int(n),
                          "ray_ns": best[False] / n * 1e9, "packet_ns": best[True] / n * 1e9,

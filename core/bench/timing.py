@@ -79,6 +79,15 @@ def best_of_alternating(runs: dict, rounds: int, best_of: int) -> list[dict]:
     return out
 
 
+def fastest_alternating(work: dict, rounds: int) -> dict:
+    """key -> the fastest seconds of ``work[key]()`` over ``rounds`` rounds
+    that call every piece of work once each, in turn (``best_of_alternating``):
+    the same work measured side by side."""
+    runs = {key: (lambda fn=fn: seconds(fn)[0]) for key, fn in work.items()}
+    took = best_of_alternating(runs, rounds, 1)
+    return {key: min(r[key] for r in took) for key in runs}
+
+
 def compile_seconds(kinds=COMPILE_KINDS) -> dict:
     """kind -> seconds to compile (or load from numba's cache) its builder,
     the render kernel and the query kernels, on a tiny scene; run before any

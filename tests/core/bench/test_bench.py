@@ -446,3 +446,11 @@ def test_bench_scenes_by_file_spd_name_generator_and_size(tmp_path, monkeypatch)
     assert src == str(path) and loaded.n_prims == small.n_prims
     with pytest.raises(AdagridError, match="whole size, e.g. teapot:160"):
         primary.load_bench_scene("teapot:big")
+
+
+def test_fastest_alternating_times_each_piece_of_work_in_turn():
+    order = []
+    work = {"fast": lambda: order.append("fast"), "slow": lambda: order.append("slow") or time.sleep(0.003)}
+    best = timing.fastest_alternating(work, 3)
+    assert order == ["fast", "slow"] * 3 and set(best) == {"fast", "slow"}
+    assert best["slow"] >= 0.003 and 0.0 <= best["fast"] < best["slow"]
