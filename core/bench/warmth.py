@@ -37,7 +37,7 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 256, 
     from core.accel.layout import NSTATS, STAT_GRID_ENTRIES, STAT_STEPS, STAT_TESTS_CONE, STAT_TESTS_SPHERE, STAT_TESTS_TRI
     from core.accel.query import intersect_prims
     from core.bench.compare import primary_rays
-    from core.bench.timing import best_of_alternating, seconds
+    from core.bench.timing import fastest_alternating
     from core.render.tiles import num_threads, scene_camera
 
     o, d = primary_rays(scene_camera(scene).with_size(size, size))
@@ -54,9 +54,8 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 256, 
         batches.append(("image order", len(hit), hit))
         batches.append(("random order", len(hit), rng.permutation(hit)))
         data = [(label, k, np.ascontiguousarray(o[ix]), np.ascontiguousarray(d[ix])) for label, k, ix in batches]
-        runs = {j: (lambda bo=bo, bd=bd: seconds(lambda: intersect_prims(scene, accel, bo, bd))[0])
-                for j, (_, _, bo, bd) in enumerate(data)}
-        best = {j: min(r[j] for r in best_of_alternating(runs, repeats, 1)) for j in runs}
+        best = fastest_alternating({j: (lambda bo=bo, bd=bd: intersect_prims(scene, accel, bo, bd))
+                                    for j, (_, _, bo, bd) in enumerate(data)}, repeats)
         rows = []
         for j, (label, k, bo, bd) in enumerate(data):
             c = np.zeros(NSTATS, np.int64)
