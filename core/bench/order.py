@@ -28,6 +28,7 @@ over each of the others.
 from __future__ import annotations
 
 import sys
+from functools import partial
 
 import numpy as np
 
@@ -69,12 +70,18 @@ def reordered(scene, perm: np.ndarray):
 
     nt = scene.n_triangles
     full = np.concatenate([perm, np.arange(nt, scene.n_prims)])
-    fields = dict(tri_vertices=scene.tri_vertices[perm], tri_normals=scene.tri_normals[perm],
-                  tri_smooth=scene.tri_smooth[perm], prim_material=scene.prim_material[full],
-                  prim_source=scene.prim_source[full], _cache={})
-    if scene.prim_node is not None:
-        fields["prim_node"] = scene.prim_node[full]
-    return replace(scene, **{k: np.ascontiguousarray(v) if isinstance(v, np.ndarray) else v for k, v in fields.items()})
+    # (Indexing by an array copies: every field comes out C-contiguous.)
+    return replace(scene, tri_vertices=scene.tri_vertices[perm], tri_normals=scene.tri_normals[perm],
+                   tri_smooth=scene.tri_smooth[perm], prim_material=scene.prim_material[full],
+                   prim_source=scene.prim_source[full],
+                   prim_node=None if scene.prim_node is None else scene.prim_node[full], _cache={})
+
+
+def _agreed(name: str, rays: str, answers: dict) -> np.ndarray:
+    """The answer every order gave for the ``rays``; AdagridError if they differ."""
+    if not all(np.array_equal(answers["given"], a) for a in answers.values()):
+        raise AdagridError(f"core.bench.order: {name} {rays} rays: the orders' answers disagree")
+    return answers["given"]
 
 
 def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, repeats: int = 7) -> list[dict]:
@@ -91,13 +98,9 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
     accels = {k: build_accel(s, accel_kind) for k, s in copies.items()}
     rows = []
     with num_threads(1):
-        hits = {k: intersect_prims(copies[k], accels[k], o, d)[0] for k in ORDERS}
-        if not all(np.array_equal(hits["given"], hits[k]) for k in ORDERS):
-            raise AdagridError(f"core.bench.order: {name} eye rays: the orders' hits disagree")
-        so, sd, smax = shadow_rays(scene, o, d, hits["given"])
-        blocked = {k: occluded(copies[k], accels[k], so, sd, 0.0, smax) for k in ORDERS}
-        if not all(np.array_equal(blocked["given"], blocked[k]) for k in ORDERS):
-            raise AdagridError(f"core.bench.order: {name} shadow rays: the orders' answers disagree")
+        hits = _agreed(name, "eye", {k: intersect_prims(copies[k], accels[k], o, d)[0] for k in ORDERS})
+        so, sd, smax = shadow_rays(scene, o, d, hits)
+        _agreed(name, "shadow", {k: occluded(copies[k], accels[k], so, sd, 0.0, smax) for k in ORDERS})
         queries = {
             "eye": (len(o), lambda k: intersect_prims(copies[k], accels[k], o, d)),
             "shadow": (len(so), lambda k: occluded(copies[k], accels[k], so, sd, 0.0, smax)),
@@ -105,7 +108,7 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
         for kind, (n, query) in queries.items():
             if n == 0:
                 continue
-            best = fastest_alternating({k: (lambda k=k: query(k)) for k in ORDERS}, repeats)
+            best = fastest_alternating({k: partial(query, k) for k in ORDERS}, repeats)
             rows.append({"scene": name, "rays": kind, "n": int(n),
                          "ns": {k: best[k] / n * 1e9 for k in ORDERS},
                          "morton_over": {k: best[k] / best["morton"] for k in ORDERS if k != "morton"}})

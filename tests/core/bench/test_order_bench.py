@@ -9,6 +9,7 @@ import pytest
 from core.accel.factory import build_accel
 from core.accel.query import intersect_prims
 from core.bench import order
+from core.errors import AdagridError
 from core.scene import generators
 from tests.core.shared import random_rays, random_scene
 
@@ -78,3 +79,10 @@ def test_rows_time_every_order_on_the_same_answers():
             assert r["morton_over"][k] == pytest.approx(r["ns"][k] / r["ns"]["morton"])
     text = order.report(rows)
     assert text.count("| teapot |") == 2 and "morton over shuffled" in text
+
+
+def test_orders_that_disagree_stop_the_bench():
+    same = {k: np.array([1.0, np.inf]) for k in order.ORDERS}
+    assert np.array_equal(order._agreed("s", "eye", same), [1.0, np.inf])
+    with pytest.raises(AdagridError, match="s shadow rays: the orders' answers disagree"):
+        order._agreed("s", "shadow", {**same, "morton": np.array([1.0, 2.0])})
