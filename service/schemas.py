@@ -13,6 +13,10 @@ from worker.protocol import STATUSES
 Vec3 = tuple[float, float, float]
 #: a point or direction a request may give: finite, within the scenes' bound (core.scene.model.MAX_COORD)
 Coord = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
+#: the most an image edge or a frame count may be in any request (a 32-bit
+#: count); the service's settings bound them further (max_pixels,
+#: max_batch_frames: a 422 limit_exceeded)
+MAX_COUNT = 2**31 - 1
 
 #: a render's status, for the OpenAPI schema: the values of worker.protocol.Status, their one home
 RenderStatus = Literal[STATUSES]
@@ -76,9 +80,9 @@ class CameraCreate(BaseModel):
     up: tuple[Coord, Coord, Coord] | None = None
     angle: float | None = Field(None, gt=0, lt=180, description="full field of view in degrees")
     hither: float | None = Field(None, ge=0, le=MAX_COORD, description="near clipping distance")
-    width: int | None = Field(None, ge=1, description="pixels; width x height at most the service's max_pixels "
+    width: int | None = Field(None, ge=1, le=MAX_COUNT, description="pixels; width x height at most the service's max_pixels "
                                                        "(ADAGRID_MAX_PIXELS, else a 422 limit_exceeded)")
-    height: int | None = Field(None, ge=1, description="pixels (see width)")
+    height: int | None = Field(None, ge=1, le=MAX_COUNT, description="pixels (see width)")
 
 
 def _accel_schema(schema: dict) -> None:
@@ -211,7 +215,7 @@ class OrbitCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    frames: int = Field(ge=1, description="views of a full turn (at most the service's max_batch_frames)")
+    frames: int = Field(ge=1, le=MAX_COUNT, description="views of a full turn (at most the service's max_batch_frames)")
     centre: tuple[Coord, Coord, Coord] | None = None
     radius: float | None = Field(None, gt=0, le=MAX_COORD)
     elevation: float | None = Field(None, gt=-90, lt=90, description="degrees above the plane perpendicular to up")

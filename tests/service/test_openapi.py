@@ -23,7 +23,7 @@ from core.accel.factory import BUILDERS, accel_params, param_specs, params_schem
 from core.errors import ParamError
 from core.render.options import MAX_DEPTH_LIMIT, MAX_SAMPLES, MAX_SPACING
 from service.main import create_app
-from service.schemas import ErrorPublic
+from service.schemas import MAX_COUNT, ErrorPublic
 from service.settings import Settings
 from tests.service.conftest import SCENE, make_client
 
@@ -144,6 +144,8 @@ def test_render_request_fields_publish_their_bounds(client):
                                                "exclusiveMaximum": 180}
     for field in ("width", "height"):
         assert bounds("CameraCreate", field)["minimum"] == 1
+        assert bounds("CameraCreate", field)["maximum"] == MAX_COUNT  # so no schema-valid edge overflows the parse
+    assert schemas["OrbitCreate"]["properties"]["frames"]["maximum"] == MAX_COUNT
     eye = schemas["CameraCreate"]["properties"]["from"]["anyOf"][0]["prefixItems"][0]
     assert eye["minimum"] < 0 < eye["maximum"]  # finite and within the scenes' bound
 
@@ -154,7 +156,9 @@ def test_render_options_out_of_range_are_422_naming_the_field(client):
                         ({"options": {"ambient": -1}}, "body.options.ambient"),
                         ({"options": {"colour": 1}}, "body.options.colour"),
                         ({"samples": MAX_SAMPLES + 1}, "body.samples"),
-                        ({"camera": {"from": [1e300, 0, 0]}}, "body.camera.from.0")]:
+                        ({"camera": {"from": [1e300, 0, 0]}}, "body.camera.from.0"),
+                        ({"camera": {"width": 1e300}}, "body.camera.width"),
+                        ({"camera": {"height": MAX_COUNT + 1}}, "body.camera.height")]:
         resp = client.post(f"/v1/scenes/{sid}/renders", json=body)
         assert resp.status_code == 422, (body, resp.text)
         fields = [p.field for p in ErrorPublic.model_validate(resp.json()).detail]
