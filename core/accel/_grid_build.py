@@ -50,6 +50,7 @@ import numpy as np
 from numba import njit
 
 from core._jit import INLINE, JIT
+from core.accel._order import check_slot_maps
 from core.accel._robust import pad_of
 from core.accel.layout import cell_bits, grid_cells
 
@@ -500,3 +501,4 @@ def check_grid_accel(accel, n_prims: int) -> None:
         raise ValueError("invalid grid accel: grid_cell must be the voxel edges of grid_box / grid_res and their reciprocals")
     if accel.cell_bits.shape != ((C + 63) // 64,) or not np.array_equal(accel.cell_bits, cell_bits(accel.cell_start)):
         raise ValueError("invalid grid accel: cell_bits must mark the voxels of cell_start that list items")
+    check_slot_maps(accel, n_prims)

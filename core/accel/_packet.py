@@ -77,7 +77,16 @@ from core._jit import INLINE, JIT, KERNEL
 from core.accel._bvh_kernels import bvh_traverse
 from core.accel._prims import hit_cone, hit_sphere, hit_triangle_pre, woop_setup
 from core.accel._robust import SPAN_PAD, T_MARGIN, next_up, slab
-from core.accel._traverse import _next_stamp, brute_any, brute_closest, grid_traverse, grid_walk, voxel_listed
+from core.accel._traverse import (
+    _next_stamp,
+    brute_any,
+    brute_closest,
+    grid_traverse_slots,
+    grid_walk,
+    slot_before,
+    slot_scene,
+    voxel_listed,
+)
 from core.accel.layout import (
     KIND_BRUTE,
     KIND_GRID,
@@ -425,7 +434,7 @@ def _walk_lanes(geom, acc, scratch, pk, depth, g, mask, shadow):
         t, p = grid_walk(geom, acc, scratch, _next_stamp(scratch), pk.o[0, l], pk.o[1, l], pk.o[2, l],
                          pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.hi[l], shadow,
                          g, pk.lane[depth, 0, l], pk.lane[depth, 1, l])
-        if p >= 0 and (t < pk.t[l] or (t == pk.t[l] and p < pk.prim[l])):
+        if p >= 0 and (t < pk.t[l] or (t == pk.t[l] and slot_before(acc.slot_prim, p, pk.prim[l]))):
             pk.t[l] = t
             pk.prim[l] = p
             pk.hi[l] = next_up(t)  # inclusive from now on (tie rule)
@@ -443,8 +452,8 @@ def _strides(grid_res, g, k, u, v):
 
 @njit(**INLINE)
 def _scalar_lane(geom, acc, scratch, pk, l, shadow):
-    t, p = grid_traverse(geom, acc, scratch, pk.o[0, l], pk.o[1, l], pk.o[2, l],
-                         pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l], shadow)
+    t, p = grid_traverse_slots(geom, acc, scratch, pk.o[0, l], pk.o[1, l], pk.o[2, l],
+                               pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.tmax[l], shadow)
     pk.t[l] = t
     pk.prim[l] = p
 
@@ -453,12 +462,14 @@ def _scalar_lane(geom, acc, scratch, pk, l, shadow):
 def packet_grid(geom, acc, scratch, pk, n, shadow):
     """Trace lanes 0..n-1 of ``pk`` through the grid hierarchy ``acc``: each
     lane's nearest hit (any hit with ``shadow``) into ``pk.t`` / ``pk.prim``
-    (inf / -1 on a miss)."""
+    (inf / -1 on a miss).  The lanes hold slots (core.accel._traverse) until
+    ``_answers`` maps them to scene indices at the end."""
     nt = geom.tri.shape[0]
     ns = geom.sph.shape[0]
     nts = nt + ns
     n_prims = nts + geom.cone.shape[0]
-    tri = geom.tri
+    tri = acc.slot_tri if acc.slot_tri.shape[0] != 0 else geom.tri  # the triangles the slots index
+    slot_prim = acc.slot_prim
     sph = geom.sph
     cone = geom.cone
     items = acc.items
@@ -551,16 +562,12 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
     cnt[STAT_PACKETS] += 1
     if mg == 0:
         cnt[STAT_GRID_ENTRIES] += n_entries
-        for l in range(n):
-            if pk.prim[l] < 0:
-                pk.t[l] = INF
+        _answers(acc, pk, n)
         return
     root = mg
     if _too_fine(acc, pk, 0, 0, u, v, mg):
         _walk_lanes(geom, acc, scratch, pk, 0, 0, mg, shadow)
-        for l in range(n):
-            if pk.prim[l] < 0:
-                pk.t[l] = INF
+        _answers(acc, pk, n)
         return  # (grid_walk counted the lanes' root entries)
 
     n_tri = 0
@@ -686,7 +693,7 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
                         n_cone += 1
                         t = hit_cone(cone, geom.cone_inside, it - nts, pk.o[0, l], pk.o[1, l], pk.o[2, l],
                                      pk.d[0, l], pk.d[1, l], pk.d[2, l], pk.tmin[l], pk.hi[l])
-                    if t < pk.t[l] or (t == pk.t[l] and it < pk.prim[l]):
+                    if t < pk.t[l] or (t == pk.t[l] and slot_before(slot_prim, it, pk.prim[l])):
                         pk.t[l] = t
                         pk.prim[l] = it
                         if shadow:
@@ -757,7 +764,14 @@ def packet_grid(geom, acc, scratch, pk, n, shadow):
     cnt[STAT_EMPTY] += n_empty
     cnt[STAT_GRID_ENTRIES] += n_entries
     cnt[STAT_PACKET_STEPS] += n_cells
+    _answers(acc, pk, n)
+
+
+@njit(**INLINE)
+def _answers(acc, pk, n):
+    """Lanes 0..n-1 from slots to answers: each hit's scene index, t inf on a miss."""
     for l in range(n):
+        pk.prim[l] = slot_scene(acc.slot_prim, pk.prim[l])
         if pk.prim[l] < 0:
             pk.t[l] = INF
 

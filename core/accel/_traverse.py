@@ -11,6 +11,13 @@ Ties: when two primitives are hit at exactly the same t, the smaller global
 index wins, in brute force and in every accel, so results are
 deterministic and identical across accels.
 
+A grid hierarchy's items name slots, its own order of the primitives
+(layout.py, core.accel._order): the traversal tests ``acc.slot_tri`` (or the
+scene's triangles, where the accel keeps the scene's order), mailboxes by
+slot, decides a tie by the slots' scene indices (``slot_before``) and maps
+the winner to its scene index once, in ``grid_traverse`` (``grid_walk``
+answers in slots).
+
 Grid hierarchy traversal
 ------------------------
 Iterative 3D-DDA (Amanatides & Woo 1987) over the grid at the top of an
@@ -112,13 +119,37 @@ def _next_stamp(scratch):
 
 
 @njit(**INLINE)
-def skip_in_next_query(scratch, p):
-    """The next grid query on ``scratch`` does not test primitive p: its
-    mailbox slot gets that query's stamp ahead (``_next_stamp``).  For a ray
-    that leaves p's surface and cannot meet it again (a triangle's shadow
-    ray, offset to the side it travels).  Other accels test p, and miss it."""
-    if scratch.ray_id[0] < MAX_STAMP:
-        scratch.mailbox[p] = scratch.ray_id[0] + 1
+def skip_in_next_query(scratch, acc, p):
+    """The next grid query on ``scratch`` does not test primitive p (a scene
+    index): its slot's mailbox entry gets that query's stamp ahead
+    (``_next_stamp``).  For a ray that leaves p's surface and cannot meet it
+    again (a triangle's shadow ray, offset to the side it travels).  Other
+    accels test p, and miss it."""
+    if acc.kind[0] != KIND_GRID or scratch.ray_id[0] >= MAX_STAMP:
+        return
+    if acc.prim_slot.shape[0] != 0:
+        p = acc.prim_slot[p]
+    scratch.mailbox[p] = scratch.ray_id[0] + 1
+
+
+@njit(**INLINE)
+def slot_before(slot_prim, a, b):
+    """The tie rule in slots: true when slot b holds a hit (b >= 0) and slot
+    a's scene index is the smaller (layout.slot_prim; empty: slots are scene
+    indices)."""
+    if b < 0:
+        return False
+    if slot_prim.shape[0] == 0:
+        return a < b
+    return slot_prim[a] < slot_prim[b]
+
+
+@njit(**INLINE)
+def slot_scene(slot_prim, s):
+    """The scene index of slot s; -1 (no hit) stays -1."""
+    if s < 0 or slot_prim.shape[0] == 0:
+        return s
+    return np.int64(slot_prim[s])
 
 
 @njit(**KERNEL)
@@ -206,8 +237,15 @@ def brute_any(geom, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax):
 @njit(**INLINE)
 def grid_traverse(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow):
     """Traverse the grid hierarchy ``acc``: (t, prim) of the nearest hit in
-    (tmin, tmax), (inf, -1) on a miss.  With ``shadow`` true it returns at the
-    first hit found (any hit), t and prim of that hit."""
+    (tmin, tmax), prim a scene index, (inf, -1) on a miss.  With ``shadow``
+    true it returns at the first hit found (any hit), t and prim of that hit."""
+    t, s = grid_traverse_slots(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow)
+    return t, slot_scene(acc.slot_prim, s)
+
+
+@njit(**INLINE)
+def grid_traverse_slots(geom, acc, scratch, ox, oy, oz, dx, dy, dz, tmin, tmax, shadow):
+    """``grid_traverse`` with the hit as a slot."""
     # --- Enter the root grid.
     ok, t0, t1 = slab(acc.grid_box, 0, ox, oy, oz, 1.0 / dx, 1.0 / dy, 1.0 / dz, tmin, tmax)
     stamp = _next_stamp(scratch)  # every query takes one, hit or miss (skip_in_next_query)
@@ -222,8 +260,8 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
     """``grid_traverse`` from grid ``g0`` of the hierarchy, which the ray
     crosses over [t_in, t_out] (its slab interval, inside [tmin, tmax]), with
     mailbox stamp ``stamp`` (``_next_stamp``): the nearest hit (any hit with
-    ``shadow``) in (tmin, tmax) among g0's items and its children's, (inf, -1)
-    on a miss.  The packet traversal hands child grids to it lane by lane
+    ``shadow``) in (tmin, tmax) among g0's items and its children's, as (t,
+    slot), (inf, -1) on a miss.  The packet traversal hands child grids to it lane by lane
     (core.accel._packet)."""
     nt = geom.tri.shape[0]
     ns = geom.sph.shape[0]
@@ -249,7 +287,8 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
     t_best = tmax
     hi = tmax
     p_best = -1
-    tri = geom.tri
+    slot_prim = acc.slot_prim
+    tri = acc.slot_tri if acc.slot_tri.shape[0] != 0 else geom.tri  # the triangles the slots index
     sph = geom.sph
     sph_inside = geom.sph_inside
     cone = geom.cone
@@ -305,7 +344,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
                 else:
                     n_cone += 1
                     t = hit_cone(cone, cone_inside, it - nts, ox, oy, oz, dx, dy, dz, tmin, hi)
-                if t < t_best or (t == t_best and it < p_best):
+                if t < t_best or (t == t_best and slot_before(slot_prim, it, p_best)):
                     t_best = t
                     p_best = it
                     if shadow:

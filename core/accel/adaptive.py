@@ -45,6 +45,7 @@ from core.accel._grid_build import (
     MAX_CELLS, MAX_REFS_PER_ITEM, fit_refs, grid_resolution, pad_box, pad_epsilon, scene_shapes,
 )
 from core.accel.adaptive_invariants import check_accel
+from core.accel._order import ORDER_PARAM, slotted
 from core.accel.layout import KIND_GRID, STACK, AccelArrays, make_accel
 from core.accel.params import Flag, Number, Whole, checked
 from core.errors import stop_if
@@ -66,6 +67,7 @@ def build(
     max_cells: int = DEFAULT_MAX_CELLS,
     merge_by_density: bool = True,
     big_item: float = 0.25,
+    order: str = "morton",
     cancelled=None,
 ) -> tuple[AccelArrays, dict]:
     """Build adaptive grids over ``scene``; returns (AccelArrays of KIND_GRID, stats).
@@ -113,6 +115,13 @@ def build(
       the subvoxel box over the whole voxel.  0: the paper's rule, every
       primitive of the voxel goes into its subvoxel grid.
 
+    ``order`` (not the paper's): the triangles' order in memory that the
+    voxel lists index (core.accel._order).  "morton" (default) keeps a copy
+    of the triangles sorted by the Morton code of their centroids, 72 bytes a
+    triangle, so rays that cross one region read nearby memory whatever order
+    the file gave; "scene" reads the scene's own triangles.  Answers and
+    counters are the same under both.
+
     stats: build time per stage (``time_*_s``), the counts of each step, and
     ``peak_build_bytes`` (an estimate: the largest sum of the arrays alive at
     once during the build).
@@ -122,7 +131,8 @@ def build(
     build raises core.errors.Cancelled.
     """
     p = check_params(f=f, m=m, max_objects=max_objects, max_levels=max_levels, orphans=orphans,
-                     density=density, max_cells=max_cells, merge_by_density=merge_by_density, big_item=big_item)
+                     density=density, max_cells=max_cells, merge_by_density=merge_by_density, big_item=big_item,
+                     order=order)
     f, m, max_objects, max_levels, density, max_cells = (p[k] for k in (
         "f", "m", "max_objects", "max_levels", "density", "max_cells"))
     stats: dict = {}
@@ -207,13 +217,19 @@ def build(
 
     # 5-7. Voxelize every grid, grow subvoxel grids, flatten.
     stop_if(cancelled, "the adaptive grids' hierarchy")
-    accel, sub_count, again = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
-                                       max_objects, max_levels, density, max_cells, p["big_item"], cancelled)
+    fields, sub_count, again = _flatten(bounds, scene_shapes(scene), root, prim_grid, parent, n_local,
+                                        max_objects, max_levels, density, max_cells, p["big_item"], cancelled)
     stats["subvoxel_grids"] = sub_count
     stats["voxelized_again"] = again
+    clock.lap("time_voxelize_s")
+
+    # 8. The triangles' order in memory (core.accel._order).
+    stop_if(cancelled, "the adaptive grids' voxels")
+    items = fields.pop("items")
+    accel = make_accel(KIND_GRID, **fields, **slotted(scene, items, p["order"]))
     peak.note(sum(a.nbytes for a in accel) * 2)
     stats["peak_build_bytes"] = peak.value
-    clock.lap("time_voxelize_s")
+    clock.lap("time_order_s")
     if os.environ.get("ADAGRID_DEBUG"):
         check_accel(accel, scene, max_cells=max_cells)
     return accel, stats
@@ -232,6 +248,7 @@ PARAMS = {
     "max_cells": Whole("a whole number of voxels", 1, 1 << 31),
     "merge_by_density": Flag("merge by primitive density too (Eq. 1 with f^2; false: the paper's rule)"),
     "big_item": Number("a fraction of a voxel's half area", ge=0, le=1, note="0: the paper's rule"),
+    "order": ORDER_PARAM,
 }
 
 
@@ -329,8 +346,9 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
              big_item, cancelled=None):
     """Voxelize local grids 0..n_local-1 (breadth-first, root 0; parent[g] its
     parent) over the primitives prim_grid assigns them, and concatenate them
-    and their subvoxel grids into one AccelArrays; returns (accel, subvoxel
-    grids, families voxelized again).  shapes: the scene's (tri, sph, cone)
+    and their subvoxel grids into one hierarchy; returns (make_accel's
+    fields of it, with items as scene indices; subvoxel grids; families
+    voxelized again).  shapes: the scene's (tri, sph, cone)
     (_grid_build.scene_shapes).  ``cancelled`` (build's) is asked before
     every local grid.
 
@@ -422,11 +440,9 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
     grid_box, grid_res, grid_level, items = (np.concatenate([p[f] for p in parts]) for f in (0, 1, 2, 4))
     grid_cell0 = _offsets([np.prod(p[1], axis=1) for p in parts])[:-1]
     cell_start = _offsets([p[3] for p in parts])
-    accel = make_accel(
-        KIND_GRID, grid_box=grid_box, grid_res=grid_res, grid_cell0=grid_cell0,
-        grid_level=grid_level, cell_start=cell_start, items=items,
-    )
-    return accel, n_sub, again
+    fields = dict(grid_box=grid_box, grid_res=grid_res, grid_cell0=grid_cell0, grid_level=grid_level,
+                  cell_start=cell_start, items=items)
+    return fields, n_sub, again
 
 
 def _offsets(chunks) -> np.ndarray:

@@ -12,7 +12,8 @@ import math
 import numpy as np
 
 from core.accel._robust import EPS_COORD
-from core.accel.layout import KIND_GRID, STACK, AccelArrays
+from core.accel._order import check_slots
+from core.accel.layout import KIND_GRID, STACK, AccelArrays, scene_items
 
 
 class InvariantError(AssertionError):
@@ -53,6 +54,7 @@ def check_accel(accel: AccelArrays, scene, *, max_cells: int | None = None) -> N
     """Check the grid-hierarchy invariants that exact traversal relies on;
     raise InvariantError naming the first one broken.
 
+    - the slots name the scene's primitives (core.accel._order.check_slots);
     - table shapes, voxels per axis >= 1, grid_cell0 the running sum of the
       voxel counts, cell_start monotone from 0 to len(items), total voxels
       within ``max_cells``;
@@ -76,7 +78,12 @@ def check_accel(accel: AccelArrays, scene, *, max_cells: int | None = None) -> N
     if int(accel.kind[0]) != KIND_GRID:
         fail(f"kind {int(accel.kind[0])} is not KIND_GRID")
     gbox, gres, cell0, level = accel.grid_box, accel.grid_res, accel.grid_cell0, accel.grid_level
-    cs, items = accel.cell_start, accel.items
+    cs = accel.cell_start
+    try:
+        check_slots(accel, scene)
+    except ValueError as err:
+        fail(str(err))
+    items = scene_items(accel)  # slots as scene indices, for the checks below
     G = len(gbox)
     if G < 1 or gbox.shape != (G, 6) or gres.shape != (G, 3) or cell0.shape != (G,) or level.shape != (G,):
         fail("grid table shapes disagree")

@@ -36,10 +36,22 @@ kind does not use are empty arrays):
     cell_start is 4 C, so a ray crossing a large grid's empty space touches
     a table 32 times smaller (on a 1.6M-triangle teapot 20 of an eye ray's
     24 voxels are empty, and cell_start is 24 MB).
-  - ``items``       int32 (M,): item >= 0 is primitive ``item`` (global index);
-    item < 0 is child grid ``-(item + 1)``.  A child grid is listed in every
-    parent voxel its box overlaps; a primitive inside a child is listed only in
-    that child.
+  - ``items``       int32 (M,): item >= 0 is the primitive in slot ``item``
+    (below); item < 0 is child grid ``-(item + 1)``.  A child grid is listed
+    in every parent voxel its box overlaps; a primitive inside a child is
+    listed only in that child.  ``scene_items`` gives the items with scene
+    indices.
+  - ``slot_prim``   int32 (n_prims,) or (0,): the grid hierarchy's own order
+    of the primitives (core.accel._order): slot s holds scene primitive
+    ``slot_prim[s]``.  Triangles take slots 0..nt-1 in Morton order; spheres
+    and cones keep their indices.  Empty: every slot is its scene index (the
+    ``order="scene"`` build, and scenes without triangles).
+  - ``prim_slot``   int32: the inverse of slot_prim (empty with it), derived
+    by ``make_accel``.
+  - ``slot_tri``    float64 (nt, 3, 3) or (0, 3, 3): the triangles' vertices
+    in slot order, what the traversal tests (empty with slot_prim: it then
+    reads the scene's).  Mailboxes are indexed by slot, and a tie at an
+    exactly equal t goes to the smaller scene index, as in every accel.
   - ``cell_start`` and ``items`` are the grids' two big tables, so they are
     32-bit (Lagae & Dutre's compact grids: one 32-bit index per voxel and
     one per reference).  Half the bytes a ray pulls from memory on a large
@@ -56,7 +68,7 @@ Scratch (one per thread-chunk of rays, from ``new_scratch``; kernels allocate
 nothing per ray):
 
 - ``mailbox``   int32 (n_prims + G,): ray stamp that last tested each
-  primitive / screened each child grid.
+  primitive (by its slot, in a grid hierarchy) / screened each child grid.
 - ``child_t``   float64 (G, 2): the ray interval [t0, t1] of each child grid
   the ray has screened but not yet entered (valid where ``mailbox`` holds
   the ray's stamp); t0 inf once it is entered or known missed.
@@ -98,7 +110,7 @@ import numpy as np
 
 from core.errors import LimitError
 
-FORMAT_VERSION = 4  #: 2: grid_cell; 3: cell_bits; 4: 32-bit cell_start and items
+FORMAT_VERSION = 5  #: 2: grid_cell; 3: cell_bits; 4: 32-bit cell_start and items; 5: slots
 
 KIND_BRUTE = 0
 KIND_GRID = 1
@@ -144,6 +156,9 @@ class AccelArrays(NamedTuple):
     cell_start: np.ndarray
     cell_bits: np.ndarray
     items: np.ndarray
+    slot_prim: np.ndarray
+    prim_slot: np.ndarray
+    slot_tri: np.ndarray
     node_box: np.ndarray
     node_info: np.ndarray
     node_prims: np.ndarray
@@ -212,17 +227,19 @@ def cell_bits(cell_start: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(packed.view("<i8"), dtype=np.int64)  # bytes 8w..8w+7 are word w, low byte first
 
 
-#: The dtype of every AccelArrays field: float64 boxes and voxel edges,
-#: int32 for the grids' two big tables (module doc), int64 for the rest.
-FIELD_DTYPES = {name: np.dtype(np.float64 if name in ("grid_box", "grid_cell", "node_box")
-                               else np.int32 if name in ("cell_start", "items") else np.int64)
+#: The dtype of every AccelArrays field: float64 boxes, voxel edges and
+#: vertices, int32 for the grids' big tables and slot maps (module doc), int64
+#: for the rest.
+FIELD_DTYPES = {name: np.dtype(np.float64 if name in ("grid_box", "grid_cell", "slot_tri", "node_box")
+                               else np.int32 if name in ("cell_start", "items", "slot_prim", "prim_slot") else np.int64)
                 for name in AccelArrays._fields}
 _INT32_MAX = np.iinfo(np.int32).max
 
 
 def make_accel(kind: int, **arrays) -> AccelArrays:
     """An AccelArrays with the given fields and empty arrays for the rest
-    (``grid_cell`` and ``cell_bits`` are always derived, never given)."""
+    (``grid_cell``, ``cell_bits`` and ``prim_slot`` are always derived, never
+    given)."""
     empty = dict(
         grid_box=np.zeros((0, 6)),
         grid_res=np.zeros((0, 3), np.int64),
@@ -230,6 +247,8 @@ def make_accel(kind: int, **arrays) -> AccelArrays:
         grid_level=np.zeros(0, np.int64),
         cell_start=np.zeros(1, np.int64),
         items=np.zeros(0, np.int64),
+        slot_prim=np.zeros(0, np.int64),
+        slot_tri=np.zeros((0, 3, 3)),
         node_box=np.zeros((0, 6)),
         node_info=np.zeros((0, 3), np.int64),
         node_prims=np.zeros(0, np.int64),
@@ -249,4 +268,22 @@ def make_accel(kind: int, **arrays) -> AccelArrays:
         fields[name] = np.ascontiguousarray(a, dtype=FIELD_DTYPES[name])
     fields["grid_cell"] = grid_cells(fields["grid_box"], fields["grid_res"]) if len(fields["grid_res"]) else np.zeros((0, 6))
     fields["cell_bits"] = cell_bits(fields["cell_start"])
+    fields["prim_slot"] = inverse(fields["slot_prim"])
     return AccelArrays(**fields)
+
+
+def inverse(slot_prim: np.ndarray) -> np.ndarray:
+    """``prim_slot`` of ``slot_prim`` (a permutation, or empty)."""
+    out = np.empty(len(slot_prim), FIELD_DTYPES["prim_slot"])
+    out[slot_prim] = np.arange(len(slot_prim), dtype=out.dtype)
+    return out
+
+
+def scene_items(accel: AccelArrays) -> np.ndarray:
+    """int64 ``items`` of a grid accel with each slot as its scene index
+    (``slot_prim``), child grids as they are."""
+    items = accel.items.astype(np.int64)
+    if len(accel.slot_prim):
+        prims = items >= 0
+        items[prims] = accel.slot_prim[items[prims]]
+    return items

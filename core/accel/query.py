@@ -348,7 +348,8 @@ def arrays_of(scene, accel, caller: str = "intersect") -> AccelArrays:
         got = "its .arrays alone, which cannot be checked against the scene" if isinstance(accel, AccelArrays) \
             else f"a {type(accel).__name__}"
         raise AdagridError(f"{caller}: pass the Accel that core.build_accel(scene, kind) returned, not {got}")
-    if accel.n_prims != scene.n_prims or accel.scene_hash != scene.content_hash():
+    if accel.n_prims != scene.n_prims or accel.scene_hash != scene.content_hash() or \
+            len(arrays.slot_tri) not in (0, scene.n_triangles):
         raise AdagridError(
             f"{caller}: the accel was built for another scene; build it for this one with "
             "core.build_accel(scene, kind)"

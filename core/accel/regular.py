@@ -26,6 +26,7 @@ from core.accel._grid_build import (
     pad_epsilon,
     scene_shapes,
 )
+from core.accel._order import ORDER_PARAM, slotted
 from core.accel.layout import KIND_GRID, make_accel
 from core.accel.params import Choice, Number, Whole, checked
 from core.errors import stop_if
@@ -38,6 +39,7 @@ PARAMS = {
     "resolution": Choice("voxel counts: N per axis ('cubic') or per-axis by Eq. 5 ('axis')", RESOLUTIONS),
     "density": Number("a voxel density", gt=0, le=1000, note="voxels per primitive, Eq. 5"),
     "max_cells": Whole("a whole number of voxels", 1, 1 << 31),
+    "order": ORDER_PARAM,
 }
 
 
@@ -47,13 +49,14 @@ def check_params(**params) -> dict:
 
 
 def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS,
-          cancelled=None) -> tuple:
+          order: str = "morton", cancelled=None) -> tuple:
     """(AccelArrays of kind KIND_GRID with one grid, stats dict).  ``cancelled``
-    (core.accel.factory.BUILD_HOOKS) is asked before the binning.
+    (core.accel.factory.BUILD_HOOKS) is asked before the binning.  ``order``:
+    the triangles' order in memory, as for adaptive grids (core.accel._order).
 
     stats: ``resolution`` [rx, ry, rz], ``voxels``, ``nonempty_voxels``,
     ``references`` (item list length), ``memory_bytes``."""
-    p = check_params(resolution=resolution, density=density, max_cells=max_cells)
+    p = check_params(resolution=resolution, density=density, max_cells=max_cells, order=order)
     resolution, density, max_cells = p["resolution"], p["density"], p["max_cells"]
     n = scene.n_prims
     box = pad_box(scene.bounds())
@@ -73,7 +76,7 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
         grid_cell0=np.zeros(1, np.int64),
         grid_level=np.zeros(1, np.int64),
         cell_start=cell_start,
-        items=items,
+        **slotted(scene, items, p["order"]),
     )
     counts = np.diff(cell_start)
     stats = {

@@ -143,13 +143,13 @@ def _check(accel: AccelArrays, n_prims: int) -> None:
     if accel.kind.shape != (1,) or int(accel.kind[0]) not in (KIND_BRUTE, KIND_GRID, KIND_BVH):
         raise CorruptAccel(f"accel kind code {accel.kind.tolist()} is unknown")
     shapes = {
-        "grid_box": 6, "grid_res": 3, "grid_cell": 6, "node_box": 6, "node_info": 3,
+        "grid_box": (6,), "grid_res": (3,), "grid_cell": (6,), "slot_tri": (3, 3), "node_box": (6,), "node_info": (3,),
     }
-    for name, width in shapes.items():
+    for name, rest in shapes.items():
         a = getattr(accel, name)
-        if a.ndim != 2 or a.shape[1] != width:
-            raise CorruptAccel(f"accel field {name!r} has shape {a.shape}, expected (k, {width})")
-    for name in ("grid_cell0", "grid_level", "cell_start", "cell_bits", "items", "node_prims"):
+        if a.ndim != 1 + len(rest) or a.shape[1:] != rest:
+            raise CorruptAccel(f"accel field {name!r} has shape {a.shape}, expected {('k', *rest)}".replace("'", ""))
+    for name in ("grid_cell0", "grid_level", "cell_start", "cell_bits", "items", "slot_prim", "prim_slot", "node_prims"):
         if getattr(accel, name).ndim != 1:
             raise CorruptAccel(f"accel field {name!r} must be one-dimensional")
     kind = int(accel.kind[0])

@@ -282,7 +282,7 @@ def _trace_tree(geom, acc, scratch, mats, prim_mat, lights, bg, max_depth, ambie
             soz = offset_coord(pz, side * ngz, pez)
             tree[R_SHADOW] += 1
             if p < n_tri:  # a plane it leaves: the ray cannot meet p again
-                skip_in_next_query(scratch, p)
+                skip_in_next_query(scratch, acc, p)
             if any_hit(geom, acc, scratch, sox, soy, soz, lx, ly, lz, 0.0, dist):
                 tree[R_SHADOW_BLOCKED] += 1
                 continue

@@ -378,23 +378,27 @@ def test_a_primitive_skipped_in_the_next_query_only(two_level):
     """skip_in_next_query (the renderer's shadow rays leaving a triangle):
     the next grid query does not test that primitive and answers with the
     nearest hit of the others (each primitive's own test, ties to the smaller
-    index); the query after it tests it again."""
+    index); the query after it tests it again.  p is a scene index, also
+    where the accel's slots (its triangle order) differ from it."""
     scene, st, (box0, _, _) = two_level
     geom = geometry_of(scene)
-    s = new_scratch(scene.n_prims, len(st.arrays.grid_box))
     rng = np.random.default_rng(13)
     o, d = random_rays(rng, box0, 400)
-    t_ref, p_ref = intersect_prims(scene, st, o, d)
-    hit = np.flatnonzero(p_ref >= 0)
-    assert len(hit) > 10
-    behind = 0
-    for i in hit:
-        p = int(p_ref[i])
-        ts = np.array([hit_prim(geom, q, *o[i], *d[i], 0.0, np.inf) for q in range(scene.n_prims)])
-        ts[p] = np.inf
-        want = (ts.min(), int(np.argmin(ts))) if np.isfinite(ts.min()) else (np.inf, -1)
-        behind += want[1] >= 0
-        skip_in_next_query(s, p)
-        assert closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf) == want, i
-        assert closest_hit(geom, st.arrays, s, *o[i], *d[i], 0.0, np.inf) == (t_ref[i], p), i
-    assert behind > 0  # some rays have a second primitive behind the first
+    slotted = build_accel(scene, "adaptive")
+    assert not np.array_equal(slotted.arrays.slot_prim, np.arange(scene.n_prims))
+    for acc in (st, slotted):
+        s = new_scratch(scene.n_prims, len(acc.arrays.grid_box))
+        t_ref, p_ref = intersect_prims(scene, acc, o, d)
+        hit = np.flatnonzero(p_ref >= 0)
+        assert len(hit) > 10
+        behind = 0
+        for i in hit:
+            p = int(p_ref[i])
+            ts = np.array([hit_prim(geom, q, *o[i], *d[i], 0.0, np.inf) for q in range(scene.n_prims)])
+            ts[p] = np.inf
+            want = (ts.min(), int(np.argmin(ts))) if np.isfinite(ts.min()) else (np.inf, -1)
+            behind += want[1] >= 0
+            skip_in_next_query(s, acc.arrays, p)
+            assert closest_hit(geom, acc.arrays, s, *o[i], *d[i], 0.0, np.inf) == want, i
+            assert closest_hit(geom, acc.arrays, s, *o[i], *d[i], 0.0, np.inf) == (t_ref[i], p), i
+        assert behind > 0  # some rays have a second primitive behind the first
