@@ -1,28 +1,27 @@
-"""How the order of a scene's triangles in memory changes query time.
+"""How the order of a scene's triangles in memory changes query time, and
+what the grid accel's own Morton order (core.accel._order) wins back.
 
     python -m core.bench.order SCENE [SCENE ...] [--accel adaptive] [--size 384] [--repeats 7]
 
 A query reads a triangle's vertices by its index, so rays that cross the
-same region read neighbouring rows of ``tri_vertices`` only when neighbouring
-triangles have neighbouring indices.  For each scene this traces the same
-eye rays (``size`` x ``size`` in 8 x 8 tile order) and shadow rays (from
-their hits to every light) on 1 thread through three copies of the scene
-that differ only in the order of their triangles (spheres and cones keep
-theirs):
+same region read neighbouring rows of memory only when neighbouring triangles
+have neighbouring indices.  For each scene this traces the same eye rays
+(``size`` x ``size`` in 8 x 8 tile order) and shadow rays (from their hits
+to every light) on 1 thread through two copies of the scene that differ only
+in the order of their triangles (spheres and cones keep theirs):
 
 - ``given``: the order the file or generator gave;
 - ``shuffled``: a random permutation (seed 1), as a mesh whose file lists its
-  triangles in no spatial order;
-- ``morton``: sorted by the Morton code (Z-order, 10 bits an axis) of their
-  centroids over the scene's box, so triangles near in space are near in
-  memory.
+  triangles in no spatial order.
 
-Each copy gets its own accel (``--accel``, default adaptive).  The hits'
-t and the shadow rays' answers must be equal in all three, else it stops
-(which triangle wins a tie at equal t follows the copy's own indices).
-Rounds alternate the copies, the fastest of ``repeats`` kept, compile apart.
-Each row gives the time per ray in each order and the speed-up of ``morton``
-over each of the others.
+Each copy gets an accel (``--accel``, default adaptive) built with each of
+the kind's triangle orders (its ``order`` parameter, ORDERS: the scene's own,
+or the accel's Morton order); a kind without that parameter (the BVH) is
+built once.  The hits' t and the shadow rays' answers must be equal in every
+case, else it stops (which triangle wins a tie at equal t follows the copy's
+own indices).  Rounds alternate the cases, the fastest of ``repeats`` kept,
+compile apart.  Each row gives the time per ray of every case and, per copy,
+the speed-up of the accel's Morton order over the scene's order.
 """
 
 from __future__ import annotations
@@ -32,35 +31,16 @@ from functools import partial
 
 import numpy as np
 
+from core.accel._order import ORDERS
 from core.errors import AdagridError
 
-ORDERS = ("given", "shuffled", "morton")
-MORTON_BITS = 10  #: bits an axis of the Morton code (30 in all)
-
-
-def morton_codes(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """uint64 Morton codes of ``points`` (n, 3) quantised to MORTON_BITS bits
-    an axis over the box [lo, hi] (x in the lowest bit of each triple)."""
-    span = np.where(hi > lo, hi - lo, 1.0)
-    top = (1 << MORTON_BITS) - 1
-    q = np.clip(((points - lo) / span * top), 0, top).astype(np.uint64)
-    code = np.zeros(len(points), np.uint64)
-    for bit in range(MORTON_BITS):
-        for axis in range(3):
-            code |= ((q[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
-    return code
+COPIES = ("given", "shuffled")
 
 
 def triangle_orders(scene) -> dict:
-    """{order name: permutation of the triangles} (ORDERS)."""
+    """{copy name: permutation of the triangles} (COPIES)."""
     n = scene.n_triangles
-    centroids = scene.tri_vertices.mean(axis=1)
-    box = scene.bounds()
-    return {
-        "given": np.arange(n),
-        "shuffled": np.random.default_rng(1).permutation(n),
-        "morton": np.argsort(morton_codes(centroids, box[:3], box[3:]), kind="stable"),
-    }
+    return {"given": np.arange(n), "shuffled": np.random.default_rng(1).permutation(n)}
 
 
 def reordered(scene, perm: np.ndarray):
@@ -78,15 +58,32 @@ def reordered(scene, perm: np.ndarray):
 
 
 def _agreed(name: str, rays: str, answers: dict) -> np.ndarray:
-    """The answer every order gave for the ``rays``; AdagridError if they differ."""
-    if not all(np.array_equal(answers["given"], a) for a in answers.values()):
-        raise AdagridError(f"core.bench.order: {name} {rays} rays: the orders' answers disagree")
-    return answers["given"]
+    """The answer every case gave for the ``rays``; AdagridError if they differ."""
+    first = next(iter(answers.values()))
+    if not all(np.array_equal(first, a) for a in answers.values()):
+        raise AdagridError(f"core.bench.order: {name} {rays} rays: the cases' answers disagree")
+    return first
+
+
+def cases(accel_kind: str) -> list:
+    """(copy, accel order or None) of every case timed for ``accel_kind``:
+    each copy under each of its triangle orders, or once for a kind without
+    an ``order`` parameter."""
+    from core.accel.factory import accel_params
+
+    orders = ORDERS if "order" in accel_params(accel_kind) else (None,)
+    return [(copy, o) for copy in COPIES for o in orders]
+
+
+def _label(case) -> str:
+    copy, o = case
+    return copy if o is None else f"{copy}/{o}"
 
 
 def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, repeats: int = 7) -> list[dict]:
-    """Two rows, eye and shadow: {scene, rays, n, ns: {order: ns per ray},
-    morton_over: {order: speed-up of morton over it}}."""
+    """Two rows, eye and shadow: {scene, rays, n, ns: {case label: ns per ray},
+    morton_over_scene: {copy: speed-up of the accel's Morton order over the
+    scene's order} (empty for a kind without the parameter)}."""
     from core.accel.factory import build_accel
     from core.accel.query import intersect_prims, occluded
     from core.bench.compare import primary_rays, shadow_rays
@@ -95,32 +92,36 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
 
     o, d = primary_rays(scene_camera(scene).with_size(size, size))
     copies = {k: reordered(scene, perm) for k, perm in triangle_orders(scene).items()}
-    accels = {k: build_accel(s, accel_kind) for k, s in copies.items()}
+    runs = {_label(c): (copies[c[0]], build_accel(copies[c[0]], accel_kind, **({} if c[1] is None else {"order": c[1]})))
+            for c in cases(accel_kind)}
     rows = []
     with num_threads(1):
-        hits = _agreed(name, "eye", {k: intersect_prims(copies[k], accels[k], o, d)[0] for k in ORDERS})
+        hits = _agreed(name, "eye", {k: intersect_prims(s, a, o, d)[0] for k, (s, a) in runs.items()})
         so, sd, smax = shadow_rays(scene, o, d, hits)
-        _agreed(name, "shadow", {k: occluded(copies[k], accels[k], so, sd, 0.0, smax) for k in ORDERS})
+        _agreed(name, "shadow", {k: occluded(s, a, so, sd, 0.0, smax) for k, (s, a) in runs.items()})
         queries = {
-            "eye": (len(o), lambda k: intersect_prims(copies[k], accels[k], o, d)),
-            "shadow": (len(so), lambda k: occluded(copies[k], accels[k], so, sd, 0.0, smax)),
+            "eye": (len(o), lambda k: intersect_prims(*runs[k], o, d)),
+            "shadow": (len(so), lambda k: occluded(*runs[k], so, sd, 0.0, smax)),
         }
         for kind, (n, query) in queries.items():
             if n == 0:
                 continue
-            best = fastest_alternating({k: partial(query, k) for k in ORDERS}, repeats)
+            best = fastest_alternating({k: partial(query, k) for k in runs}, repeats)
             rows.append({"scene": name, "rays": kind, "n": int(n),
-                         "ns": {k: best[k] / n * 1e9 for k in ORDERS},
-                         "morton_over": {k: best[k] / best["morton"] for k in ORDERS if k != "morton"}})
+                         "ns": {k: best[k] / n * 1e9 for k in runs},
+                         "morton_over_scene": {c: best[f"{c}/scene"] / best[f"{c}/morton"]
+                                               for c in COPIES if f"{c}/morton" in best}})
     return rows
 
 
 def report(rows: list[dict]) -> str:
-    out = ["| scene | rays | count | ns / ray, given | ns / ray, shuffled | ns / ray, morton | "
-           "morton over given | morton over shuffled |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    out += [f"| {r['scene']} | {r['rays']} | {r['n']:,} | {r['ns']['given']:.0f} | {r['ns']['shuffled']:.0f} | "
-            f"{r['ns']['morton']:.0f} | {r['morton_over']['given']:.3f}x | {r['morton_over']['shuffled']:.3f}x |"
+    labels = list(rows[0]["ns"]) if rows else []
+    gains = list(rows[0]["morton_over_scene"]) if rows else []
+    out = ["| scene | rays | count | " + " | ".join(f"ns / ray, {k}" for k in labels)
+           + "".join(f" | Morton over scene order, {c}" for c in gains) + " |",
+           "| --- " * (3 + len(labels) + len(gains)) + "|"]
+    out += [f"| {r['scene']} | {r['rays']} | {r['n']:,} | " + " | ".join(f"{r['ns'][k]:.0f}" for k in labels)
+            + "".join(f" | {r['morton_over_scene'][c]:.3f}x" for c in gains) + " |"
             for r in rows]
     return "\n".join(out)
 

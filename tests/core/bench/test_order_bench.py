@@ -1,5 +1,5 @@
 """core.bench.order: the same rays through copies of a scene whose triangles
-differ only in their order in memory."""
+differ only in their order in memory, under each order an accel keeps."""
 
 from __future__ import annotations
 
@@ -14,35 +14,20 @@ from core.scene import generators
 from tests.core.shared import random_rays, random_scene
 
 
-def test_morton_codes_interleave_x_then_y_then_z():
-    lo, hi = np.zeros(3), np.ones(3)
-    corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
-    # The cube's corners: x in bit 0, y in bit 1, z in bit 2 of each triple,
-    # the top bits of each axis highest.
-    top = order.MORTON_BITS - 1
-    want = [sum(((c >> a) & 1) * sum(1 << (3 * b + a) for b in range(top + 1)) for a in range(3)) for c in range(8)]
-    assert order.morton_codes(corners, lo, hi).tolist() == want
-    # Along one axis the code grows with the coordinate; outside the box it clamps.
-    xs = np.linspace(-0.5, 1.5, 41)
-    codes = order.morton_codes(np.stack([xs, np.full(41, 0.3), np.full(41, 0.7)], axis=1), lo, hi)
-    assert np.all(np.diff(codes.astype(np.int64)) >= 0) and codes[0] == codes[10] and codes[-1] == codes[-11]
-    # A flat box (lo == hi on an axis, a planar mesh) puts its points at 0 on that axis, no NaN.
-    with np.errstate(all="raise"):
-        flat = order.morton_codes(np.array([[0.5, 0.0, 0.5]]), lo, np.array([1.0, 0.0, 1.0]))
-    assert flat[0] == order.morton_codes(np.array([[0.5, 0.0, 0.5]]), lo, hi)[0]
-
-
-def test_orders_are_permutations_and_morton_sorts_by_code():
+def test_copies_are_permutations():
     scene = generators.generate("teapot", 3)
     orders = order.triangle_orders(scene)
-    assert list(orders) == list(order.ORDERS)
+    assert list(orders) == list(order.COPIES)
     n = scene.n_triangles
     for perm in orders.values():
         assert np.array_equal(np.sort(perm), np.arange(n))
-    box = scene.bounds()
-    codes = order.morton_codes(scene.tri_vertices.mean(axis=1), box[:3], box[3:])
-    assert np.all(np.diff(codes[orders["morton"]].astype(np.int64)) >= 0)
-    assert not np.array_equal(orders["shuffled"], np.arange(n))
+    assert np.array_equal(orders["given"], np.arange(n)) and not np.array_equal(orders["shuffled"], np.arange(n))
+
+
+def test_cases_cover_each_copy_under_each_order_the_kind_takes():
+    assert order.cases("adaptive") == [("given", "morton"), ("given", "scene"), ("shuffled", "morton"),
+                                       ("shuffled", "scene")]
+    assert order.cases("bvh") == [("given", None), ("shuffled", None)]
 
 
 def test_a_reordered_scene_is_the_same_scene_under_other_indices():
@@ -69,20 +54,24 @@ def test_a_reordered_scene_is_the_same_scene_under_other_indices():
     assert np.array_equal(full[p1[hit]], p0[hit])
 
 
-def test_rows_time_every_order_on_the_same_answers():
+def test_rows_time_every_case_on_the_same_answers():
     scene = generators.generate("teapot", 3)
     rows = order.scene_rows("teapot", scene, size=32, repeats=1)
     assert [r["rays"] for r in rows] == ["eye", "shadow"]
+    labels = {"given/morton", "given/scene", "shuffled/morton", "shuffled/scene"}
     for r in rows:
-        assert r["n"] > 0 and set(r["ns"]) == set(order.ORDERS) and all(v > 0 for v in r["ns"].values())
-        for k in ("given", "shuffled"):
-            assert r["morton_over"][k] == pytest.approx(r["ns"][k] / r["ns"]["morton"])
+        assert r["n"] > 0 and set(r["ns"]) == labels and all(v > 0 for v in r["ns"].values())
+        for c in order.COPIES:
+            assert r["morton_over_scene"][c] == pytest.approx(r["ns"][f"{c}/scene"] / r["ns"][f"{c}/morton"])
     text = order.report(rows)
-    assert text.count("| teapot |") == 2 and "morton over shuffled" in text
+    assert text.count("| teapot |") == 2 and "Morton over scene order, shuffled" in text
+    bvh = order.scene_rows("teapot", scene, "bvh", size=16, repeats=1)
+    assert set(bvh[0]["ns"]) == set(order.COPIES) and bvh[0]["morton_over_scene"] == {}
+    assert "ns / ray, shuffled |" in order.report(bvh)
 
 
-def test_orders_that_disagree_stop_the_bench():
-    same = {k: np.array([1.0, np.inf]) for k in order.ORDERS}
+def test_cases_that_disagree_stop_the_bench():
+    same = {k: np.array([1.0, np.inf]) for k in ("a", "b", "c")}
     assert np.array_equal(order._agreed("s", "eye", same), [1.0, np.inf])
-    with pytest.raises(AdagridError, match="s shadow rays: the orders' answers disagree"):
-        order._agreed("s", "shadow", {**same, "morton": np.array([1.0, 2.0])})
+    with pytest.raises(AdagridError, match="s shadow rays: the cases' answers disagree"):
+        order._agreed("s", "shadow", {**same, "c": np.array([1.0, 2.0])})
