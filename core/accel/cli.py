@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from core.accel._order import ORDERS
 from core.accel.accel_stats import build_report
 from core.accel.factory import accel_params, build_accel
 from core.errors import AdagridError
@@ -18,7 +19,7 @@ KINDS = ("adaptive", "regular")
 OPTIONS = {
     "f": "f", "m": "m", "max_objects": "max_objects", "max_levels": "max_levels",
     "density": "density", "orphans": "orphans", "resolution": "resolution",
-    "merge_by_density": "merge_by_density", "big_item": "big_item",
+    "merge_by_density": "merge_by_density", "big_item": "big_item", "order": "order",
 }
 #: Flags that are not "--" + the option with dashes.
 FLAGS = {"orphans": "--no-orphans", "merge_by_density": "--paper-merge"}
@@ -48,6 +49,9 @@ def register(subparsers) -> None:
     p.add_argument("--density", type=float, default=None, help="voxels per item, lambda of Eq. 5 (default 1)")
     p.add_argument("--resolution", choices=("cubic", "axis"), default=None,
                    help="regular grid: n^(1/3) per axis (cubic, default) or Eq. 5 per axis")
+    p.add_argument("--order", choices=ORDERS, default=None,
+                   help="the triangles' order in memory: a copy in Morton order of their centroids "
+                        "(morton, default; 72 bytes a triangle) or the scene's own (scene)")
     p.add_argument("--threads", type=int, default=None,
                    help="threads of the build: the adaptive grids voxelize local grids side by side, "
                         "with the same result on any count (default: numba's, every CPU)")
