@@ -7,7 +7,7 @@ no spatial order ran 1.1-1.7x slower on the same rays (``python -m
 core.bench.order``).  So a grid accel does not list scene indices: it lists
 *slots*, positions in an order of its own (layout.py, ``slot_prim``), and with
 ``order="morton"`` it carries a copy of the triangles in that order
-(``slot_tri``), sorted by the Morton code of their centroids.  The traversal
+(``slot_tri``), sorted by the Morton code of their boxes' centres.  The traversal
 maps the winning slot back to its scene index once per query, and decides a tie
 at an exactly equal t by the scene indices, so every answer is the one the
 scene's own order gives.
@@ -22,51 +22,42 @@ from __future__ import annotations
 
 import numpy as np
 
+from numba import njit
+
+from core._jit import JIT
+from core.accel._merge import box_union_by_label, morton_codes
 from core.accel.layout import inverse
 from core.accel.params import Choice
 
 #: The ``order`` build parameter's choices: Morton order of the triangles'
-#: centroids (a copy of them, 72 bytes a triangle), or the scene's own (no copy).
+#: boxes' centres (a copy of them, 72 bytes a triangle), or the scene's own (no copy).
 ORDERS = ("morton", "scene")
 #: The ``order`` parameter of every grid builder (core.accel.params).
-ORDER_PARAM = Choice("the triangles' order in memory: Morton order of their centroids (a copy, 72 bytes a triangle) "
+ORDER_PARAM = Choice("the triangles' order in memory: Morton order of their centres (a copy, 72 bytes a triangle) "
                      "or the scene's own", ORDERS)
-MORTON_BITS = 21  #: bits an axis of a Morton code (63 in all)
 
 
-def _spread(q: np.ndarray) -> np.ndarray:
-    """uint64 ``q`` (< 2^21) with two zero bits after each of its bits."""
-    q = q & np.uint64(0x1FFFFF)
-    q = (q | q << np.uint64(32)) & np.uint64(0x1F00000000FFFF)
-    q = (q | q << np.uint64(16)) & np.uint64(0x1F0000FF0000FF)
-    q = (q | q << np.uint64(8)) & np.uint64(0x100F00F00F00F00F)
-    q = (q | q << np.uint64(4)) & np.uint64(0x10C30C30C30C30C3)
-    q = (q | q << np.uint64(2)) & np.uint64(0x1249249249249249)
-    return q
-
-
-def morton_codes(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = MORTON_BITS) -> np.ndarray:
-    """uint64 Morton codes (Z-order) of ``points`` (n, 3), each axis quantised
-    to ``bits`` bits (at most MORTON_BITS) over the box [lo, hi]: bit b of
-    axis a is bit 3 b + a of the code (x lowest)."""
-    if not 1 <= bits <= MORTON_BITS:
-        raise ValueError(f"morton_codes: bits={bits} must be 1..{MORTON_BITS}")
-    lo = np.asarray(lo, np.float64)
-    hi = np.asarray(hi, np.float64)
-    span = np.where(hi > lo, hi - lo, 1.0)
-    top = float((1 << bits) - 1)
-    q = np.nan_to_num(np.clip((np.asarray(points, np.float64) - lo) / span * top, 0.0, top)).astype(np.uint64)
-    return _spread(q[:, 0]) | _spread(q[:, 1]) << np.uint64(1) | _spread(q[:, 2]) << np.uint64(2)
-
-
-def morton_order(tri_vertices: np.ndarray) -> np.ndarray:
-    """int64 permutation of the triangles (nt, 3, 3) by the Morton code of
-    their centroids over the centroids' own box (so one far primitive does
-    not crowd the rest into a few codes); equal codes keep their order."""
-    if len(tri_vertices) == 0:
+def morton_order(scene) -> np.ndarray:
+    """int64 permutation of the scene's triangles by the Morton code
+    (core.accel._merge.morton_codes, 21 bits an axis) of their bounding boxes'
+    centres over the triangles' own box (so a far sphere does not crowd them
+    into a few codes); equal codes keep their order."""
+    nt = scene.n_triangles
+    if nt == 0:
         return np.zeros(0, np.int64)
-    c = tri_vertices.mean(axis=1)
-    return np.argsort(morton_codes(c, c.min(axis=0), c.max(axis=0)), kind="stable").astype(np.int64)
+    box = scene.prim_bounds()[:nt]
+    root = box_union_by_label(np.zeros(nt, np.int64), box, 1)[0]
+    return np.argsort(morton_codes(box, root), kind="stable").astype(np.int64)
+
+
+@njit(**JIT)
+def _renamed(items, prim_slot):
+    """int32 copy of ``items`` with each primitive (>= 0) renamed to its slot."""
+    out = np.empty(items.shape[0], np.int32)
+    for i in range(items.shape[0]):
+        it = items[i]
+        out[i] = prim_slot[it] if it >= 0 else it
+    return out
 
 
 def slotted(scene, items: np.ndarray, order: str) -> dict:
@@ -80,12 +71,9 @@ def slotted(scene, items: np.ndarray, order: str) -> dict:
     n, nt = scene.n_prims, scene.n_triangles
     if order == "scene" or nt == 0:
         return {"items": items, "slot_prim": np.zeros(0, np.int64), "slot_tri": np.zeros((0, 3, 3))}
-    perm = morton_order(scene.tri_vertices)
+    perm = morton_order(scene)
     slot_prim = np.concatenate([perm, np.arange(nt, n, dtype=np.int64)])
-    prim_slot = inverse(slot_prim)
-    items = np.array(items, dtype=np.int64)
-    prims = items >= 0
-    items[prims] = prim_slot[items[prims]]
+    items = _renamed(np.ascontiguousarray(items), inverse(slot_prim))
     return {"items": items, "slot_prim": slot_prim,
             "slot_tri": np.ascontiguousarray(scene.tri_vertices[perm], dtype=np.float64)}
 

@@ -117,7 +117,7 @@ def build(
 
     ``order`` (not the paper's): the triangles' order in memory that the
     voxel lists index (core.accel._order).  "morton" (default) keeps a copy
-    of the triangles sorted by the Morton code of their centroids, 72 bytes a
+    of the triangles sorted by the Morton code of their centres, 72 bytes a
     triangle, so rays that cross one region read nearby memory whatever order
     the file gave; "scene" reads the scene's own triangles.  Answers and
     counters are the same under both.

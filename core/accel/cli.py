@@ -50,7 +50,7 @@ def register(subparsers) -> None:
     p.add_argument("--resolution", choices=("cubic", "axis"), default=None,
                    help="regular grid: n^(1/3) per axis (cubic, default) or Eq. 5 per axis")
     p.add_argument("--order", choices=ORDERS, default=None,
-                   help="the triangles' order in memory: a copy in Morton order of their centroids "
+                   help="the triangles' order in memory: a copy in Morton order of their centres "
                         "(morton, default; 72 bytes a triangle) or the scene's own (scene)")
     p.add_argument("--threads", type=int, default=None,
                    help="threads of the build: the adaptive grids voxelize local grids side by side, "

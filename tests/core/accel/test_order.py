@@ -10,6 +10,7 @@ import pytest
 
 from core.accel import _order
 from core.accel._grid_build import check_grid_accel
+from core.accel._merge import morton_codes
 from core.accel.adaptive_invariants import InvariantError, check_accel
 from core.accel.factory import build_accel
 from core.accel.layout import KIND_GRID, NSTATS, make_accel, scene_items
@@ -32,41 +33,45 @@ def shuffled(scene: Scene, seed: int = 1) -> Scene:
     return reordered(scene, np.random.default_rng(seed).permutation(scene.n_triangles))
 
 
+def points(p: np.ndarray) -> np.ndarray:
+    """Boxes (k, 6) that are the points ``p`` (k, 3)."""
+    return np.ascontiguousarray(np.concatenate([p, p], axis=1), dtype=np.float64)
+
+
 def test_morton_codes_interleave_x_then_y_then_z():
-    lo, hi = np.zeros(3), np.ones(3)
+    root = np.array([0.0, 0, 0, 1, 1, 1])
     corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
-    for bits in (1, 10, _order.MORTON_BITS):
-        # x in bit 0, y in bit 1, z in bit 2 of each triple; a corner at 1 sets every bit of its axes.
-        want = [sum(((c >> a) & 1) * sum(1 << (3 * b + a) for b in range(bits)) for a in range(3)) for c in range(8)]
-        assert _order.morton_codes(corners, lo, hi, bits).tolist() == want
+    # x in bit 0, y in bit 1, z in bit 2 of each triple; a corner at 1 sets every bit of its axes.
+    want = [sum(((c >> a) & 1) * sum(1 << (3 * b + a) for b in range(21)) for a in range(3)) for c in range(8)]
+    assert morton_codes(points(corners), root).tolist() == want
     # One step on an axis is its lowest bit; along one axis the code grows, and clamps outside the box.
-    top = (1 << _order.MORTON_BITS) - 1
-    step = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]) / top
-    assert _order.morton_codes(step, lo, hi).tolist() == [1, 2, 4]
+    step = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]) / ((1 << 21) - 1)
+    assert morton_codes(points(step), root).tolist() == [1, 2, 4]
     xs = np.linspace(-0.5, 1.5, 41)
-    codes = _order.morton_codes(np.stack([xs, np.full(41, 0.3), np.full(41, 0.7)], axis=1), lo, hi)
+    codes = morton_codes(points(np.stack([xs, np.full(41, 0.3), np.full(41, 0.7)], axis=1)), root)
     assert np.all(np.diff(codes.astype(np.float64)) >= 0) and codes[0] == codes[10] and codes[-1] == codes[-11]
-    # A flat box (a planar mesh) puts its points at 0 on that axis, no NaN.
-    with np.errstate(all="raise"):
-        flat = _order.morton_codes(np.array([[0.5, 0.0, 0.5]]), lo, np.array([1.0, 0.0, 1.0]))
-    assert flat[0] == _order.morton_codes(np.array([[0.5, 0.0, 0.5]]), lo, hi)[0]
-    with pytest.raises(ValueError, match="bits=22"):
-        _order.morton_codes(corners, lo, hi, 22)
+    # A flat root (a planar mesh) puts its points at 0 on that axis.
+    flat = morton_codes(points(np.array([[0.5, 0.0, 0.5]])), np.array([0.0, 0, 0, 1, 0, 1]))
+    assert flat[0] == morton_codes(points(np.array([[0.5, 0.0, 0.5]])), root)[0]
 
 
-def test_morton_order_is_a_stable_sort_of_the_centroids_codes():
+def test_morton_order_is_a_stable_sort_of_the_triangles_codes():
     scene = shuffled(generators.generate("teapot", 3))
-    perm = _order.morton_order(scene.tri_vertices)
+    perm = _order.morton_order(scene)
     assert np.array_equal(np.sort(perm), np.arange(scene.n_triangles))
-    c = scene.tri_vertices.mean(axis=1)
-    codes = _order.morton_codes(c, c.min(axis=0), c.max(axis=0))[perm]
+    box = scene.prim_bounds()[:scene.n_triangles]
+    codes = morton_codes(box, np.concatenate([box[:, :3].min(axis=0), box[:, 3:].max(axis=0)]))[perm]
     assert np.all(codes[1:] >= codes[:-1])
     tie = np.flatnonzero(codes[1:] == codes[:-1])
     assert np.all(perm[tie] < perm[tie + 1])  # equal codes keep the scene's order
     # Spatial order: consecutive triangles lie much closer than at random.
+    c = scene.tri_vertices.mean(axis=1)
     near = np.linalg.norm(np.diff(c[perm], axis=0), axis=1).mean()
     assert near < 0.2 * np.linalg.norm(np.diff(c, axis=0), axis=1).mean()
-    assert _order.morton_order(np.zeros((0, 3, 3))).shape == (0,)
+    # A far sphere does not move the triangles' codes: the box is theirs.
+    far = Scene.from_arrays(tri_vertices=scene.tri_vertices, spheres=np.array([[1e6, 1e6, 1e6, 1.0]]))
+    assert np.array_equal(_order.morton_order(far), _order.morton_order(scene))
+    assert _order.morton_order(Scene.from_arrays()).shape == (0,)
 
 
 @pytest.mark.parametrize("kind,params", GRIDS)
