@@ -7,7 +7,10 @@ no spatial order ran 1.1-1.7x slower on the same rays (``python -m
 core.bench.order``).  So a grid accel does not list scene indices: it lists
 *slots*, positions in an order of its own (layout.py, ``slot_prim``), and with
 ``order="morton"`` it carries a copy of the triangles in that order
-(``slot_tri``), sorted by the Morton code of their boxes' centres.  The traversal
+(``slot_tri``), sorted by the Morton code of their boxes' centres.  With
+``order="auto"`` (the default) it does so only where that order is worth the
+copy: where its voxel lists touch at least MORTON_GAIN fewer cache lines of
+triangle rows than the scene's order does (``touched_lines``).  The traversal
 maps the winning slot back to its scene index once per query, and decides a tie
 at an exactly equal t by the scene indices, so every answer is the one the
 scene's own order gives.
@@ -29,12 +32,22 @@ from core.accel._merge import box_union_by_label, morton_codes
 from core.accel.layout import inverse
 from core.accel.params import Choice
 
-#: The ``order`` build parameter's choices: Morton order of the triangles'
-#: boxes' centres (a copy of them, 72 bytes a triangle), or the scene's own (no copy).
-ORDERS = ("morton", "scene")
+#: The ``order`` build parameter's choices: Morton order where it touches
+#: MORTON_GAIN fewer cache lines, Morton order of the triangles' boxes'
+#: centres (a copy of them, 72 bytes a triangle), or the scene's own (no copy).
+ORDERS = ("auto", "morton", "scene")
 #: The ``order`` parameter of every grid builder (core.accel.params).
-ORDER_PARAM = Choice("the triangles' order in memory: Morton order of their centres (a copy, 72 bytes a triangle) "
-                     "or the scene's own", ORDERS)
+ORDER_PARAM = Choice("the triangles' order in memory: 'morton', a copy in Morton order of their centres (72 bytes a "
+                     "triangle); 'scene', the scene's own; 'auto', Morton order where its voxel lists touch a tenth "
+                     "fewer cache lines", ORDERS)
+#: ``order="auto"`` takes Morton order when its voxel lists touch at most
+#: (1 - MORTON_GAIN) of the cache lines the scene's order touches.  The SPD
+#: files' and the generators' own orders come within 1.3 % of Morton order's
+#: lines, and a shuffled mesh touches 21-30 % more; below a tenth the copy's
+#: memory buys nothing measurable (benchmarks/PAPER_TABLES.md).
+MORTON_GAIN = 0.1
+TRI_BYTES = 72  #: one triangle's row of vertices (3 x 3 float64)
+LINE_BYTES = 64  #: a cache line
 
 
 def morton_order(scene) -> np.ndarray:
@@ -60,22 +73,55 @@ def _renamed(items, prim_slot):
     return out
 
 
-def slotted(scene, items: np.ndarray, order: str) -> dict:
-    """The slot fields of a grid accel over ``scene`` (make_accel's keywords):
-    ``items`` with each primitive renamed to its slot (children unchanged, the
-    lists' order kept), ``slot_prim`` (slot -> scene index) and ``slot_tri``
-    (the triangles in slot order).  Both are empty for ``order="scene"`` and
-    for a scene without triangles: every slot is then its scene index."""
+@njit(**JIT)
+def touched_lines(items, cell_start, nt):
+    """The cache lines (LINE_BYTES) of triangle rows (TRI_BYTES each, slot s
+    at byte TRI_BYTES s) that the voxel lists touch, each voxel's counted
+    once: the memory a ray crossing every voxel would read for its triangles."""
+    seen = np.full((TRI_BYTES * nt) // LINE_BYTES + 2, -1, np.int64)
+    total = 0
+    for c in range(cell_start.shape[0] - 1):
+        for k in range(cell_start[c], cell_start[c + 1]):
+            s = items[k]
+            if s < 0 or s >= nt:
+                continue
+            for line in range((TRI_BYTES * s) // LINE_BYTES, (TRI_BYTES * s + TRI_BYTES - 1) // LINE_BYTES + 1):
+                if seen[line] != c:
+                    seen[line] = c
+                    total += 1
+    return total
+
+
+def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tuple[dict, dict]:
+    """The slot fields of a grid accel over ``scene`` whose voxel c lists
+    ``items[cell_start[c]:cell_start[c + 1]]``: (make_accel's keywords,
+    stats).  The keywords are ``items`` with each primitive renamed to its
+    slot (children unchanged, the lists' order kept), ``slot_prim`` (slot ->
+    scene index) and ``slot_tri`` (the triangles in slot order); both are
+    empty where the scene's order is kept (``order="scene"``, "auto" where
+    Morton order is not MORTON_GAIN better, a scene without triangles): every
+    slot is then its scene index.  stats: ``order``, the one taken, and for
+    "auto" ``order_lines_scene`` / ``order_lines_morton`` (touched_lines)."""
     if order not in ORDERS:
         raise ValueError(f"slotted: order {order!r} is not one of {ORDERS}")
     n, nt = scene.n_prims, scene.n_triangles
+    keep = {"items": items, "slot_prim": np.zeros(0, np.int64), "slot_tri": np.zeros((0, 3, 3))}
     if order == "scene" or nt == 0:
-        return {"items": items, "slot_prim": np.zeros(0, np.int64), "slot_tri": np.zeros((0, 3, 3))}
+        return keep, {"order": "scene"}
     perm = morton_order(scene)
     slot_prim = np.concatenate([perm, np.arange(nt, n, dtype=np.int64)])
-    items = _renamed(np.ascontiguousarray(items), inverse(slot_prim))
-    return {"items": items, "slot_prim": slot_prim,
-            "slot_tri": np.ascontiguousarray(scene.tri_vertices[perm], dtype=np.float64)}
+    renamed = _renamed(np.ascontiguousarray(items), inverse(slot_prim))
+    stats = {"order": "morton"}
+    if order == "auto":
+        starts = np.ascontiguousarray(cell_start, dtype=np.int64)
+        lines = {"scene": touched_lines(np.ascontiguousarray(items), starts, nt),
+                 "morton": touched_lines(renamed, starts, nt)}
+        stats = {"order_lines_scene": lines["scene"], "order_lines_morton": lines["morton"]}
+        if lines["morton"] > (1.0 - MORTON_GAIN) * lines["scene"]:
+            return keep, {"order": "scene", **stats}
+        stats["order"] = "morton"
+    return {"items": renamed, "slot_prim": slot_prim,
+            "slot_tri": np.ascontiguousarray(scene.tri_vertices[perm], dtype=np.float64)}, stats
 
 
 def check_slot_maps(accel, n_prims: int) -> None:

@@ -67,7 +67,7 @@ def build(
     max_cells: int = DEFAULT_MAX_CELLS,
     merge_by_density: bool = True,
     big_item: float = 0.25,
-    order: str = "morton",
+    order: str = "auto",
     cancelled=None,
 ) -> tuple[AccelArrays, dict]:
     """Build adaptive grids over ``scene``; returns (AccelArrays of KIND_GRID, stats).
@@ -116,11 +116,13 @@ def build(
       primitive of the voxel goes into its subvoxel grid.
 
     ``order`` (not the paper's): the triangles' order in memory that the
-    voxel lists index (core.accel._order).  "morton" (default) keeps a copy
-    of the triangles sorted by the Morton code of their centres, 72 bytes a
+    voxel lists index (core.accel._order).  "morton" keeps a copy of the
+    triangles sorted by the Morton code of their centres, 72 bytes a
     triangle, so rays that cross one region read nearby memory whatever order
-    the file gave; "scene" reads the scene's own triangles.  Answers and
-    counters are the same under both.
+    the file gave; "scene" reads the scene's own triangles; "auto" (default)
+    takes Morton order where its voxel lists touch a tenth fewer cache lines
+    (stats ``order``, ``order_lines_*``).  Answers and counters are the same
+    under all three.
 
     stats: build time per stage (``time_*_s``), the counts of each step, and
     ``peak_build_bytes`` (an estimate: the largest sum of the arrays alive at
@@ -225,8 +227,9 @@ def build(
 
     # 8. The triangles' order in memory (core.accel._order).
     stop_if(cancelled, "the adaptive grids' voxels")
-    items = fields.pop("items")
-    accel = make_accel(KIND_GRID, **fields, **slotted(scene, items, p["order"]))
+    slots, order_stats = slotted(scene, fields.pop("items"), fields["cell_start"], p["order"])
+    stats.update(order_stats)
+    accel = make_accel(KIND_GRID, **fields, **slots)
     peak.note(sum(a.nbytes for a in accel) * 2)
     stats["peak_build_bytes"] = peak.value
     clock.lap("time_order_s")

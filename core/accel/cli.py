@@ -51,7 +51,8 @@ def register(subparsers) -> None:
                    help="regular grid: n^(1/3) per axis (cubic, default) or Eq. 5 per axis")
     p.add_argument("--order", choices=ORDERS, default=None,
                    help="the triangles' order in memory: a copy in Morton order of their centres "
-                        "(morton, default; 72 bytes a triangle) or the scene's own (scene)")
+                        "(morton; 72 bytes a triangle), the scene's own (scene), or Morton order where its "
+                        "voxel lists touch a tenth fewer cache lines (auto, default)")
     p.add_argument("--threads", type=int, default=None,
                    help="threads of the build: the adaptive grids voxelize local grids side by side, "
                         "with the same result on any count (default: numba's, every CPU)")

@@ -44,8 +44,9 @@ kind does not use are empty arrays):
   - ``slot_prim``   int32 (n_prims,) or (0,): the grid hierarchy's own order
     of the primitives (core.accel._order): slot s holds scene primitive
     ``slot_prim[s]``.  Triangles take slots 0..nt-1 in Morton order; spheres
-    and cones keep their indices.  Empty: every slot is its scene index (the
-    ``order="scene"`` build, and scenes without triangles).
+    and cones keep their indices.  Empty: every slot is its scene index (a build
+    that keeps the scene's order, ``order="scene"`` or "auto", and scenes
+    without triangles).
   - ``prim_slot``   int32: the inverse of slot_prim (empty with it), derived
     by ``make_accel``.
   - ``slot_tri``    float64 (nt, 3, 3) or (0, 3, 3): the triangles' vertices

@@ -49,13 +49,14 @@ def check_params(**params) -> dict:
 
 
 def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: int = MAX_CELLS,
-          order: str = "morton", cancelled=None) -> tuple:
+          order: str = "auto", cancelled=None) -> tuple:
     """(AccelArrays of kind KIND_GRID with one grid, stats dict).  ``cancelled``
     (core.accel.factory.BUILD_HOOKS) is asked before the binning.  ``order``:
     the triangles' order in memory, as for adaptive grids (core.accel._order).
 
     stats: ``resolution`` [rx, ry, rz], ``voxels``, ``nonempty_voxels``,
-    ``references`` (item list length), ``memory_bytes``."""
+    ``references`` (item list length), ``memory_bytes``, and the order's
+    (``order``, the one taken; ``order_lines_*``, core.accel._order.slotted)."""
     p = check_params(resolution=resolution, density=density, max_cells=max_cells, order=order)
     resolution, density, max_cells = p["resolution"], p["density"], p["max_cells"]
     n = scene.n_prims
@@ -69,6 +70,7 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
     stop_if(cancelled, "the regular grid's binning")
     shapes = (np.arange(n, dtype=np.int64), *scene_shapes(scene))
     cell_start, items = fill_cells(scene.prim_bounds(), box, res, shapes=shapes)
+    slots, order_stats = slotted(scene, items, cell_start, p["order"])
     accel = make_accel(
         KIND_GRID,
         grid_box=box[None, :],
@@ -76,7 +78,7 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
         grid_cell0=np.zeros(1, np.int64),
         grid_level=np.zeros(1, np.int64),
         cell_start=cell_start,
-        **slotted(scene, items, p["order"]),
+        **slots,
     )
     counts = np.diff(cell_start)
     stats = {
@@ -85,5 +87,6 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
         "nonempty_voxels": int(np.count_nonzero(counts)),
         "references": int(len(items)),
         "memory_bytes": int(sum(a.nbytes for a in accel)),
+        **order_stats,
     }
     return accel, stats

@@ -15,13 +15,14 @@ in the order of their triangles (spheres and cones keep theirs):
   triangles in no spatial order.
 
 Each copy gets an accel (``--accel``, default adaptive) built with each of
-the kind's triangle orders (its ``order`` parameter, ORDERS: the scene's own,
-or the accel's Morton order); a kind without that parameter (the BVH) is
-built once.  The hits' t and the shadow rays' answers must be equal in every
+the kind's triangle orders (its ``order`` parameter, ORDERS: the accel's
+choice, its Morton order, the scene's own); a kind without that parameter
+(the BVH) is built once.  The hits' t and the shadow rays' answers must be equal in every
 case, else it stops (which triangle wins a tie at equal t follows the copy's
 own indices).  Rounds alternate the cases, the fastest of ``repeats`` kept,
-compile apart.  Each row gives the time per ray of every case and, per copy,
-the speed-up of the accel's Morton order over the scene's order.
+compile apart.  Each row gives the time per ray of every case, the order
+"auto" took on each copy, and per copy the speed-up of the accel's Morton
+order over the scene's order.
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ def _label(case) -> str:
 def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, repeats: int = 7) -> list[dict]:
     """Two rows, eye and shadow: {scene, rays, n, ns: {case label: ns per ray},
     morton_over_scene: {copy: speed-up of the accel's Morton order over the
-    scene's order} (empty for a kind without the parameter)}."""
+    scene's order}, auto_took: {copy: the order "auto" took} (both empty for
+    a kind without the parameter)}."""
     from core.accel.factory import build_accel
     from core.accel.query import intersect_prims, occluded
     from core.bench.compare import primary_rays, shadow_rays
@@ -110,18 +112,22 @@ def scene_rows(name: str, scene, accel_kind: str = "adaptive", size: int = 384, 
             rows.append({"scene": name, "rays": kind, "n": int(n),
                          "ns": {k: best[k] / n * 1e9 for k in runs},
                          "morton_over_scene": {c: best[f"{c}/scene"] / best[f"{c}/morton"]
-                                               for c in COPIES if f"{c}/morton" in best}})
+                                               for c in COPIES if f"{c}/morton" in best},
+                         "auto_took": {c: runs[f"{c}/auto"][1].stats["order"] for c in COPIES if f"{c}/auto" in runs}})
     return rows
 
 
 def report(rows: list[dict]) -> str:
     labels = list(rows[0]["ns"]) if rows else []
     gains = list(rows[0]["morton_over_scene"]) if rows else []
+    took = list(rows[0]["auto_took"]) if rows else []
     out = ["| scene | rays | count | " + " | ".join(f"ns / ray, {k}" for k in labels)
-           + "".join(f" | Morton over scene order, {c}" for c in gains) + " |",
-           "| --- " * (3 + len(labels) + len(gains)) + "|"]
+           + "".join(f" | Morton over scene order, {c}" for c in gains)
+           + "".join(f" | auto took, {c}" for c in took) + " |",
+           "| --- " * (3 + len(labels) + len(gains) + len(took)) + "|"]
     out += [f"| {r['scene']} | {r['rays']} | {r['n']:,} | " + " | ".join(f"{r['ns'][k]:.0f}" for k in labels)
-            + "".join(f" | {r['morton_over_scene'][c]:.3f}x" for c in gains) + " |"
+            + "".join(f" | {r['morton_over_scene'][c]:.3f}x" for c in gains)
+            + "".join(f" | {r['auto_took'][c]}" for c in took) + " |"
             for r in rows]
     return "\n".join(out)
 

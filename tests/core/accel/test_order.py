@@ -77,7 +77,7 @@ def test_morton_order_is_a_stable_sort_of_the_triangles_codes():
 @pytest.mark.parametrize("kind,params", GRIDS)
 def test_slots_list_the_same_primitives_in_the_same_order(kind, params):
     scene = shuffled(random_scene(np.random.default_rng(4), 400, 30, 12, clusters=3))
-    own = build_accel(scene, kind, **params).arrays
+    own = build_accel(scene, kind, order="morton", **params).arrays
     given = build_accel(scene, kind, order="scene", **params).arrays
     nt = scene.n_triangles
     assert len(given.slot_prim) == len(given.slot_tri) == 0
@@ -113,8 +113,9 @@ def test_answers_and_counters_do_not_depend_on_the_order(kind, params):
     tb, pb = assert_matches_brute(scene, acc, o, d)
     assert np.array_equal(got["scene", False][1], pb) and (pb >= 0).sum() > 300
     for packets in (False, True):
-        for a, b in zip(got["morton", packets], got["scene", packets]):
-            assert np.array_equal(a, b), packets
+        for order in ("auto", "morton"):
+            for a, b in zip(got[order, packets], got["scene", packets]):
+                assert np.array_equal(a, b), (order, packets)
     assert 0 < got["scene", False][2].sum() < len(o)
 
 
@@ -138,7 +139,7 @@ def coplanar_patches(rng, n):
 @pytest.mark.parametrize("kind,params", GRIDS)
 def test_a_tie_goes_to_the_smaller_scene_index_not_the_smaller_slot(kind, params):
     scene, o, d = coplanar_patches(np.random.default_rng(11), 300)
-    acc = build_accel(scene, kind, **params)
+    acc = build_accel(scene, kind, order="morton", **params)
     tb, pb = assert_matches_brute(scene, acc, o, d)
     hit = pb >= 0
     assert hit.sum() > 2000 and np.all(tb[hit] == 4.0)
@@ -159,14 +160,14 @@ def test_renders_and_their_statistics_do_not_depend_on_the_order():
     scene = shuffled(mixed_scene())
     options = RenderOptions(sampling="corners")
     rgb, st = render_image(scene, build_accel(scene, "adaptive", order="scene"), options=options)
-    rgb2, st2 = render_image(scene, build_accel(scene, "adaptive"), options=options)
+    rgb2, st2 = render_image(scene, build_accel(scene, "adaptive", order="morton"), options=options)
     np.testing.assert_array_equal(rgb, rgb2)
     assert st2 == st and st["rays"]["shadow"] > 0
 
 
 def test_broken_slot_maps_are_refused():
     scene = shuffled(random_scene(np.random.default_rng(2), 200, 10))
-    good = build_accel(scene, "adaptive")
+    good = build_accel(scene, "adaptive", order="morton")
     a = good.arrays
     nt = scene.n_triangles
     swap = a.slot_prim.copy()
@@ -201,7 +202,39 @@ def test_broken_slot_maps_are_refused():
 def test_the_order_parameter_names_its_choices():
     scene = random_scene(np.random.default_rng(1), 10)
     for kind in ("regular", "adaptive"):
-        with pytest.raises(ParamError, match="order='hilbert' is not one of morton, scene"):
+        with pytest.raises(ParamError, match="order='hilbert' is not one of auto, morton, scene"):
             build_accel(scene, kind, order="hilbert")
     with pytest.raises(ParamError, match="takes no parameter order"):
         build_accel(scene, "bvh", order="morton")
+
+
+def naive_lines(items, cell_start, nt):
+    """touched_lines the slow way: a set of cache lines per voxel."""
+    total = 0
+    for c in range(len(cell_start) - 1):
+        lines = set()
+        for s in items[cell_start[c]:cell_start[c + 1]]:
+            if 0 <= s < nt:
+                lines.update(range(72 * s // 64, (72 * s + 71) // 64 + 1))
+        total += len(lines)
+    return total
+
+
+@pytest.mark.parametrize("kind", ["regular", "adaptive"])
+def test_auto_takes_morton_order_where_it_touches_fewer_cache_lines(kind):
+    base = generators.generate("teapot", 6)  # a surface: neighbours share voxels
+    sorted_ = reordered(base, _order.morton_order(base))  # already as good as Morton order
+    mixed = shuffled(base)
+    for scene, want in ((sorted_, "scene"), (mixed, "morton")):
+        acc = build_accel(scene, kind)
+        given = build_accel(scene, kind, order="scene").arrays
+        morton = build_accel(scene, kind, order="morton").arrays
+        st, nt = acc.stats, scene.n_triangles
+        assert st["order_lines_scene"] == naive_lines(given.items, given.cell_start, nt)
+        assert st["order_lines_morton"] == naive_lines(morton.items, morton.cell_start, nt)
+        assert st["order"] == want
+        assert (st["order_lines_morton"] <= (1 - _order.MORTON_GAIN) * st["order_lines_scene"]) == (want == "morton")
+        took = morton if want == "morton" else given
+        assert np.array_equal(acc.arrays.items, took.items) and np.array_equal(acc.arrays.slot_tri, took.slot_tri)
+    assert build_accel(sorted_, kind, order="morton").stats["order"] == "morton"
+    assert build_accel(mixed, kind, order="scene").stats["order"] == "scene"

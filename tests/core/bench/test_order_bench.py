@@ -25,8 +25,7 @@ def test_copies_are_permutations():
 
 
 def test_cases_cover_each_copy_under_each_order_the_kind_takes():
-    assert order.cases("adaptive") == [("given", "morton"), ("given", "scene"), ("shuffled", "morton"),
-                                       ("shuffled", "scene")]
+    assert order.cases("adaptive") == [(c, o) for c in ("given", "shuffled") for o in ("auto", "morton", "scene")]
     assert order.cases("bvh") == [("given", None), ("shuffled", None)]
 
 
@@ -58,15 +57,17 @@ def test_rows_time_every_case_on_the_same_answers():
     scene = generators.generate("teapot", 3)
     rows = order.scene_rows("teapot", scene, size=32, repeats=1)
     assert [r["rays"] for r in rows] == ["eye", "shadow"]
-    labels = {"given/morton", "given/scene", "shuffled/morton", "shuffled/scene"}
+    labels = {f"{c}/{o}" for c in ("given", "shuffled") for o in ("auto", "morton", "scene")}
     for r in rows:
         assert r["n"] > 0 and set(r["ns"]) == labels and all(v > 0 for v in r["ns"].values())
         for c in order.COPIES:
             assert r["morton_over_scene"][c] == pytest.approx(r["ns"][f"{c}/scene"] / r["ns"][f"{c}/morton"])
+        assert set(r["auto_took"]) == set(order.COPIES) and set(r["auto_took"].values()) <= {"morton", "scene"}
+    assert rows[0]["auto_took"]["shuffled"] == "morton"  # 72 bytes a triangle, shuffled: lines twice as many
     text = order.report(rows)
-    assert text.count("| teapot |") == 2 and "Morton over scene order, shuffled" in text
+    assert text.count("| teapot |") == 2 and "Morton over scene order, shuffled" in text and "auto took, given" in text
     bvh = order.scene_rows("teapot", scene, "bvh", size=16, repeats=1)
-    assert set(bvh[0]["ns"]) == set(order.COPIES) and bvh[0]["morton_over_scene"] == {}
+    assert set(bvh[0]["ns"]) == set(order.COPIES) and bvh[0]["morton_over_scene"] == bvh[0]["auto_took"] == {}
     assert "ns / ray, shuffled |" in order.report(bvh)
 
 
