@@ -74,17 +74,20 @@ def _renamed(items, prim_slot):
 
 
 @njit(**JIT)
-def touched_lines(items, cell_start, nt):
-    """The cache lines (LINE_BYTES) of triangle rows (TRI_BYTES each, slot s
-    at byte TRI_BYTES s) that the voxel lists touch, each voxel's counted
-    once: the memory a ray crossing every voxel would read for its triangles."""
+def touched_lines(items, cell_start, slot_of, nt):
+    """The cache lines (LINE_BYTES) of triangle rows (TRI_BYTES each, the
+    triangle in slot s at byte TRI_BYTES s) that the voxel lists touch, each
+    voxel's counted once: the memory a ray crossing every voxel would read for
+    its triangles.  Triangle ``it`` of ``items`` takes slot ``slot_of[it]``
+    (empty: slot ``it``)."""
     seen = np.full((TRI_BYTES * nt) // LINE_BYTES + 2, -1, np.int64)
     total = 0
     for c in range(cell_start.shape[0] - 1):
         for k in range(cell_start[c], cell_start[c + 1]):
-            s = items[k]
-            if s < 0 or s >= nt:
+            it = items[k]
+            if it < 0 or it >= nt:
                 continue
+            s = slot_of[it] if slot_of.shape[0] != 0 else it
             for line in range((TRI_BYTES * s) // LINE_BYTES, (TRI_BYTES * s + TRI_BYTES - 1) // LINE_BYTES + 1):
                 if seen[line] != c:
                     seen[line] = c
@@ -108,19 +111,20 @@ def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tup
     keep = {"items": items, "slot_prim": np.zeros(0, np.int64), "slot_tri": np.zeros((0, 3, 3))}
     if order == "scene" or nt == 0:
         return keep, {"order": "scene"}
+    items = np.ascontiguousarray(items)
     perm = morton_order(scene)
     slot_prim = np.concatenate([perm, np.arange(nt, n, dtype=np.int64)])
-    renamed = _renamed(np.ascontiguousarray(items), inverse(slot_prim))
+    prim_slot = inverse(slot_prim)
     stats = {"order": "morton"}
     if order == "auto":
         starts = np.ascontiguousarray(cell_start, dtype=np.int64)
-        lines = {"scene": touched_lines(np.ascontiguousarray(items), starts, nt),
-                 "morton": touched_lines(renamed, starts, nt)}
+        lines = {"scene": touched_lines(items, starts, prim_slot[:0], nt),
+                 "morton": touched_lines(items, starts, prim_slot, nt)}
         stats = {"order_lines_scene": lines["scene"], "order_lines_morton": lines["morton"]}
         if lines["morton"] > (1.0 - MORTON_GAIN) * lines["scene"]:
             return keep, {"order": "scene", **stats}
         stats["order"] = "morton"
-    return {"items": renamed, "slot_prim": slot_prim,
+    return {"items": _renamed(items, prim_slot), "slot_prim": slot_prim,
             "slot_tri": np.ascontiguousarray(scene.tri_vertices[perm], dtype=np.float64)}, stats
 
 
