@@ -104,9 +104,8 @@ def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tup
     empty where the scene's order is kept (``order="scene"``, "auto" where
     Morton order is not MORTON_GAIN better, a scene without triangles): every
     slot is then its scene index.  stats: ``order``, the one taken, and for
-    "auto" ``order_lines_scene`` / ``order_lines_morton`` (touched_lines)."""
-    if order not in ORDERS:
-        raise ValueError(f"slotted: order {order!r} is not one of {ORDERS}")
+    "auto" ``order_lines_scene`` / ``order_lines_morton`` (touched_lines).
+    ``order`` is one of ORDERS (the builders' params check it)."""
     n, nt = scene.n_prims, scene.n_triangles
     keep = {"items": items, "slot_prim": np.zeros(0, np.int64), "slot_tri": np.zeros((0, 3, 3))}
     if order == "scene" or nt == 0:
@@ -118,12 +117,10 @@ def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tup
     stats = {"order": "morton"}
     if order == "auto":
         starts = np.ascontiguousarray(cell_start, dtype=np.int64)
-        lines = {"scene": touched_lines(items, starts, prim_slot[:0], nt),
-                 "morton": touched_lines(items, starts, prim_slot, nt)}
-        stats = {"order_lines_scene": lines["scene"], "order_lines_morton": lines["morton"]}
-        if lines["morton"] > (1.0 - MORTON_GAIN) * lines["scene"]:
-            return keep, {"order": "scene", **stats}
-        stats["order"] = "morton"
+        stats["order_lines_scene"] = touched_lines(items, starts, prim_slot[:0], nt)
+        stats["order_lines_morton"] = touched_lines(items, starts, prim_slot, nt)
+        if stats["order_lines_morton"] > (1.0 - MORTON_GAIN) * stats["order_lines_scene"]:
+            return keep, {**stats, "order": "scene"}
     return {"items": _renamed(items, prim_slot), "slot_prim": slot_prim,
             "slot_tri": np.ascontiguousarray(scene.tri_vertices[perm], dtype=np.float64)}, stats
 
