@@ -328,12 +328,8 @@ def voxelize_family(gbox, res, ibox, icode, is_prim, tri, sph, cone, max_objects
         lev = qlev[qi]
         nc = g_res[0] * g_res[1] * g_res[2]
         # Bin by the shared padding rule; rows: item rows per voxel, ascending.
-        # The local grid bins every item row, in order: it needs no copies.
-        sel = qitems[qstart[qi]:qstart[qi + 1]]
-        whole = qi == 0
-        cstart, local = _fill_kernel(ibox if whole else ibox[sel], icode if whole else icode[sel], tri, sph, cone,
-                                     g_box, g_res[0], g_res[1], g_res[2], pad_epsilon(g_box))
-        rows = local if whole else sel[local]
+        cstart, rows = _fill_kernel(ibox, icode, qitems[qstart[qi]:qstart[qi + 1]], tri, sph, cone,
+                                    g_box, g_res[0], g_res[1], g_res[2], pad_epsilon(g_box))
         if qi == 0:
             ref_used += cstart[nc]  # subvoxel grids count theirs when made
         counts = _grow(counts, ncell + nc)

@@ -49,7 +49,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core._jit import INLINE, JIT
+from core._jit import INLINE, JIT, KERNEL
 from core.accel._order import check_slot_maps
 from core.accel._robust import pad_of
 from core.accel.layout import cell_bits, grid_cells
@@ -160,25 +160,17 @@ def _axis_range(blo, bhi, lo, hi, r):
 SHAPE_SLACK = 1e-10  #: relative slack of the shape tests (their rounding is ~1e-15)
 
 
-@njit(**INLINE)
-def _axis_sep(pmin, pmax, r):
-    """Whether a triangle's vertex projections [pmin, pmax] (relative to the
-    box centre's) lie beyond the box's radius r on one side (a separating
-    axis), with the shape slack."""
-    slack = SHAPE_SLACK * (r + abs(pmin) + abs(pmax))
-    return pmin > r + slack or pmax < -r - slack
-
-
-#: Length of a triangle's set-up for the box tests (``_tri_setup``): normal (3),
-#: its offset, the three edges (9), and per edge and box axis the vertices'
-#: projection range (18).
-TRI_SETUP = 31
+#: Length of a triangle's set-up for the box tests of one grid
+#: (``_tri_setup``): normal (3), its offset, the plane test's bound, the
+#: three edges (9), and per edge and box axis the interval of the voxel
+#: centre's projection outside which the axis separates (18).
+TRI_SETUP = 32
 
 
 @njit(**INLINE)
 def _edge_axis(e, ex, ey, ez, vx, vy, vz):
     """Point v projected on the cross product of the edge (ex, ey, ez) and box
-    axis e (0, 1, 2), in the sign convention of ``_tri_overlaps``."""
+    axis e (0, 1, 2), in the sign convention of ``_tri_row`` and ``_tri_cell``."""
     if e == 0:
         return ez * vy - ey * vz
     if e == 1:
@@ -187,59 +179,97 @@ def _edge_axis(e, ex, ey, ez, vx, vy, vz):
 
 
 @njit(**INLINE)
-def _tri_setup(tri, p, tp):
-    """tp (TRI_SETUP,): what the box tests of triangle ``tri[p]`` (3, 3) share,
-    from its vertices alone (``_tri_overlaps``), made once per triangle."""
+def _half_sides(grid_box, cw, eps):
+    """(hx, hy, hz): half the side of every voxel of a grid (edges cw, padded
+    by eps on each side) on each axis, a few ulps of the grid's coordinates
+    over it, so no voxel's own rounded half side (``_voxel_side``) exceeds it."""
+    ulps = 4.0 * 2.220446049250313e-16
+    return (0.5 * cw[0] + eps + ulps * (abs(grid_box[0]) + abs(grid_box[3]) + cw[0]),
+            0.5 * cw[1] + eps + ulps * (abs(grid_box[1]) + abs(grid_box[4]) + cw[1]),
+            0.5 * cw[2] + eps + ulps * (abs(grid_box[2]) + abs(grid_box[5]) + cw[2]))
+
+
+@njit(**INLINE)
+def _tri_setup(tri, p, half, tp):
+    """tp (TRI_SETUP,): what the box tests of triangle ``tri[p]`` (3, 3)
+    against the voxels of one grid share (``_tri_row``, ``_tri_cell``), made once per
+    triangle and grid; half: the grid's ``_half_sides``.
+
+    A separating axis test compares the vertices' projection range, less the
+    box centre's projection c, with the box's radius r on the axis, with the
+    shape slack S: [pmin, pmax] separates when pmin > r + S (r + |pmin| +
+    |pmax|) or pmax < -r - S (...).  With pmax = pmin + span that is pmin > T
+    or pmax < -T, T = (r (1 + S) + S span) / (1 - 2 S), so c itself must lie
+    in [min - T, max + T]; the plane's |d| > r + S (r + |d|) is |d| > r (1 +
+    S) / (1 - S).  r is the same for every voxel of the grid, so each axis is
+    a multiply-add and two compares a voxel."""
+    hx, hy, hz = half
+    grow = (1.0 + SHAPE_SLACK) / (1.0 - 2.0 * SHAPE_SLACK)
     for k in range(3):  # edge k runs from vertex k to vertex k + 1
         for a in range(3):
-            tp[4 + 3 * k + a] = tri[p, (k + 1) % 3, a] - tri[p, k, a]
-    e0x, e0y, e0z, e1x, e1y, e1z = tp[4], tp[5], tp[6], tp[7], tp[8], tp[9]
+            tp[5 + 3 * k + a] = tri[p, (k + 1) % 3, a] - tri[p, k, a]
+    e0x, e0y, e0z, e1x, e1y, e1z = tp[5], tp[6], tp[7], tp[8], tp[9], tp[10]
     tp[0] = e0y * e1z - e0z * e1y
     tp[1] = e0z * e1x - e0x * e1z
     tp[2] = e0x * e1y - e0y * e1x
     tp[3] = tp[0] * tri[p, 0, 0] + tp[1] * tri[p, 0, 1] + tp[2] * tri[p, 0, 2]
+    tp[4] = (hx * abs(tp[0]) + hy * abs(tp[1]) + hz * abs(tp[2])) * (1.0 + SHAPE_SLACK) / (1.0 - SHAPE_SLACK)
     for k in range(3):
-        ex, ey, ez = tp[4 + 3 * k], tp[5 + 3 * k], tp[6 + 3 * k]
+        ex, ey, ez = tp[5 + 3 * k], tp[6 + 3 * k], tp[7 + 3 * k]
         for e in range(3):
             q0 = _edge_axis(e, ex, ey, ez, tri[p, 0, 0], tri[p, 0, 1], tri[p, 0, 2])
             q1 = _edge_axis(e, ex, ey, ez, tri[p, 1, 0], tri[p, 1, 1], tri[p, 1, 2])
             q2 = _edge_axis(e, ex, ey, ez, tri[p, 2, 0], tri[p, 2, 1], tri[p, 2, 2])
-            tp[13 + 6 * k + 2 * e] = min(q0, q1, q2)
-            tp[14 + 6 * k + 2 * e] = max(q0, q1, q2)
+            lo = min(q0, q1, q2)
+            hi = max(q0, q1, q2)
+            if e == 0:
+                r = hy * abs(ez) + hz * abs(ey)
+            elif e == 1:
+                r = hx * abs(ez) + hz * abs(ex)
+            else:
+                r = hx * abs(ey) + hy * abs(ex)
+            t = r * grow + SHAPE_SLACK * (hi - lo) / (1.0 - 2.0 * SHAPE_SLACK)
+            tp[14 + 6 * k + 2 * e] = lo - t
+            tp[15 + 6 * k + 2 * e] = hi + t
 
 
 @njit(**INLINE)
-def _tri_overlaps(tp, lo0, lo1, lo2, hi0, hi1, hi2):
-    """A triangle (its ``_tri_setup`` tp) against the box [lo, hi]: False only
-    when a separating axis exists (triangle normal or edge x box axis; the
-    box's own axes were settled by the caller's box ranges).  Each axis
-    compares the vertices' projection range, less the box centre's, with the
-    box's radius on it.  Degenerate triangles have zero axes, which never
-    separate: they are listed wherever their box is."""
-    cx = 0.5 * (lo0 + hi0)
-    cy = 0.5 * (lo1 + hi1)
-    cz = 0.5 * (lo2 + hi2)
-    hx = 0.5 * (hi0 - lo0)
-    hy = 0.5 * (hi1 - lo1)
-    hz = 0.5 * (hi2 - lo2)
-    # Plane of the triangle.
-    d = tp[3] - (tp[0] * cx + tp[1] * cy + tp[2] * cz)
-    r = hx * abs(tp[0]) + hy * abs(tp[1]) + hz * abs(tp[2])
-    if abs(d) > r + SHAPE_SLACK * (r + abs(d)):
-        return False
-    # Edge x box axis, for the three edges.
+def _tri_row(tp, cy, cz):
+    """A triangle (its ``_tri_setup`` tp for this grid) against one row of
+    the grid's voxels, those centred on (*, cy, cz): (row_ok, row), row_ok
+    False when an axis that does not depend on x (an edge x the x axis)
+    separates every voxel of the row; row: what ``_tri_cell`` needs of cy and
+    cz, worked out once per row."""
+    sep = False
     for k in range(3):
-        ex, ey, ez = tp[4 + 3 * k], tp[5 + 3 * k], tp[6 + 3 * k]
-        c = ez * cy - ey * cz
-        if _axis_sep(tp[13 + 6 * k] - c, tp[14 + 6 * k] - c, hy * abs(ez) + hz * abs(ey)):
-            return False
-        c = ex * cz - ez * cx
-        if _axis_sep(tp[15 + 6 * k] - c, tp[16 + 6 * k] - c, hx * abs(ez) + hz * abs(ex)):
-            return False
-        c = ey * cx - ex * cy
-        if _axis_sep(tp[17 + 6 * k] - c, tp[18 + 6 * k] - c, hx * abs(ey) + hy * abs(ex)):
-            return False
-    return True
+        c = tp[7 + 3 * k] * cy - tp[6 + 3 * k] * cz
+        sep |= (c < tp[14 + 6 * k]) | (c > tp[15 + 6 * k])
+    row = (tp[3] - (tp[1] * cy + tp[2] * cz), tp[5] * cz, tp[8] * cz, tp[11] * cz, tp[5] * cy, tp[8] * cy, tp[11] * cy)
+    return not sep, row
+
+
+@njit(**INLINE)
+def _tri_cell(tp, row, cx):
+    """The rest of the separating-axis test of a triangle against the voxel
+    centred on cx in a row (``_tri_row``): the triangle's plane and every
+    edge x the y and z axes (the box's own axes were settled by the caller's
+    box ranges).  False only when one separates; branch-free.  Degenerate
+    triangles have zero axes, which never separate: they are listed wherever
+    their box is."""
+    sep = abs(row[0] - tp[0] * cx) > tp[4]
+    c = row[1] - tp[7] * cx
+    sep |= (c < tp[16]) | (c > tp[17])
+    c = tp[6] * cx - row[4]
+    sep |= (c < tp[18]) | (c > tp[19])
+    c = row[2] - tp[10] * cx
+    sep |= (c < tp[22]) | (c > tp[23])
+    c = tp[9] * cx - row[5]
+    sep |= (c < tp[24]) | (c > tp[25])
+    c = row[3] - tp[13] * cx
+    sep |= (c < tp[28]) | (c > tp[29])
+    c = tp[12] * cx - row[6]
+    sep |= (c < tp[30]) | (c > tp[31])
+    return not sep
 
 
 @njit(**INLINE)
@@ -315,31 +345,55 @@ def _voxel_side(grid_box, res, w, a, i, eps):
     return grid_box[a] + i * w - eps, hi + eps
 
 
+SHAPE_BOX, SHAPE_TRI, SHAPE_SPHERE, SHAPE_CONE = 0, 1, 2, 3  #: ``_shape_setup``: what an item's voxels test
+
+
 @njit(**INLINE)
-def _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz):
-    """Whether item i's shape reaches voxel (ix, iy, iz) padded by eps (see
-    the module doc; items without a shape test: always); cw: the voxel edges;
-    tp: ``_tri_setup`` of item i when it is a triangle (``_shape_setup``)."""
+def _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp):
+    """What the voxels of item i in a grid (box, voxel edges cw, pad eps)
+    test (see the module doc): SHAPE_TRI with its ``_tri_setup`` in tp,
+    SHAPE_SPHERE, SHAPE_CONE, or SHAPE_BOX for an item without a shape test
+    (listed wherever its box is)."""
     p = codes[i]
     nt = tri.shape[0]
     ns = sph.shape[0]
     if p < 0 or p >= nt + ns + cone.shape[0]:
-        return True
-    lo0, hi0 = _voxel_side(grid_box, res, cw[0], 0, ix, eps)
-    lo1, hi1 = _voxel_side(grid_box, res, cw[1], 1, iy, eps)
-    lo2, hi2 = _voxel_side(grid_box, res, cw[2], 2, iz, eps)
+        return SHAPE_BOX
     if p < nt:
-        return _tri_overlaps(tp, lo0, lo1, lo2, hi0, hi1, hi2)
-    if p < nt + ns:
-        return _sphere_overlaps(sph, p - nt, lo0, lo1, lo2, hi0, hi1, hi2)
-    return _cone_overlaps(cone, p - nt - ns, lo0, lo1, lo2, hi0, hi1, hi2)
+        _tri_setup(tri, p, _half_sides(grid_box, cw, eps), tp)
+        return SHAPE_TRI
+    return SHAPE_SPHERE if p < nt + ns else SHAPE_CONE
 
 
 @njit(**INLINE)
-def _shape_setup(codes, tri, i, tp):
-    """``_tri_setup`` of item i into tp when it is a triangle, for ``_reaches``."""
-    if 0 <= codes[i] < tri.shape[0]:
-        _tri_setup(tri, codes[i], tp)
+def _reaches(shape, codes, tri, sph, cone, tp, row_ok, row, i, grid_box, res, cw, eps, ix, y, z):
+    """Whether item i's shape (``_shape_setup``) reaches voxel ix of a row,
+    padded by eps; y and z: the row's sides on those axes (``_voxel_side``),
+    row_ok and row its ``_tri_row`` for a triangle."""
+    lo0, hi0 = _voxel_side(grid_box, res, cw[0], 0, ix, eps)
+    if shape == SHAPE_TRI:
+        return row_ok and _tri_cell(tp, row, 0.5 * (lo0 + hi0))
+    p = codes[i] - tri.shape[0]
+    if shape == SHAPE_SPHERE:
+        return _sphere_overlaps(sph, p, lo0, y[0], z[0], hi0, y[1], z[1])
+    if shape == SHAPE_CONE:
+        return _cone_overlaps(cone, p - sph.shape[0], lo0, y[0], z[0], hi0, y[1], z[1])
+    return True
+
+
+@njit(**INLINE)
+def _row(shape, tp, grid_box, res, cw, eps, iy, iz):
+    """(y, z, row_ok, row): the sides of row (iy, iz) on y and z
+    (``_voxel_side``) and, for a triangle, its ``_tri_row``; nothing (zeros)
+    for SHAPE_BOX, whose voxels test nothing."""
+    y = z = (0.0, 0.0)
+    row_ok, row = True, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if shape != SHAPE_BOX:
+        y = _voxel_side(grid_box, res, cw[1], 1, iy, eps)
+        z = _voxel_side(grid_box, res, cw[2], 2, iz, eps)
+        if shape == SHAPE_TRI:
+            row_ok, row = _tri_row(tp, 0.5 * (y[0] + y[1]), 0.5 * (z[0] + z[1]))
+    return y, z, row_ok, row
 
 
 @njit(**JIT)
@@ -374,67 +428,93 @@ def fit_refs(boxes, grid_box, rx, ry, rz, eps, max_refs):
 
 
 @njit(**JIT)
-def _fill_kernel(boxes, codes, tri, sph, cone, grid_box, rx, ry, rz, eps):
-    """Two-pass CSR binning: count, prefix sum, fill (items ascending per
-    voxel).  Items whose shape is tested (``_reaches``) keep the outcome for
-    up to 64 voxels of their box as bits for the second pass; larger ones
-    are tested again (storing every pair would double the build's memory).
-    The second pass works each item's voxel range out again rather than
-    keeping it: fresh memory costs more than the arithmetic."""
-    k = boxes.shape[0]
-    res = (rx, ry, rz)
-    cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
+def _fill_kernel(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps):
+    """Two-pass CSR binning of the items ``rows`` (int64, ascending) of
+    ``boxes`` / ``codes``: count (``_count_pass``), prefix sum, fill
+    (``_fill_pass``); each voxel lists the rows of its items, ascending.
+    Returns (cell_start int64 (C + 1,), the rows int64 (M,))."""
     rng = np.empty(6, np.int64)
     tp = np.empty(TRI_SETUP)
-    bits = np.zeros(k, np.uint64)
+    bits = np.zeros(rows.shape[0], np.uint64)
     counts = np.zeros(rx * ry * rz + 1, np.int64)
-    one = np.uint64(1)
-    for i in range(k):
-        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng)
-        if not inside:
-            continue
-        tested = spans >= 2
-        if tested:
-            _shape_setup(codes, tri, i, tp)
-        j = 0
-        for iz in range(rng[2], rng[5] + 1):
-            for iy in range(rng[1], rng[4] + 1):
-                for ix in range(rng[0], rng[3] + 1):
-                    if tested:
-                        keep = _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz)
-                        if keep and j < 64:
-                            bits[i] |= one << np.uint64(j)
-                        j += 1
-                        if not keep:
-                            continue
-                    counts[(iz * ry + iy) * rx + ix + 1] += 1
+    _count_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rng, tp, bits, counts)
     for c in range(1, counts.shape[0]):
         counts[c] += counts[c - 1]
     cursor = counts[:-1].copy()
     items = np.empty(counts[-1], np.int64)
-    for i in range(k):
+    _fill_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rng, tp, bits, cursor, items)
+    return counts, items
+
+
+# The two passes allocate nothing, so they run without reference counting
+# (core._jit.KERNEL).
+
+
+@njit(**KERNEL)
+def _count_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rng, tp, bits, counts):
+    """counts[c + 1]: the items of ``rows`` listed in voxel c.  Items whose
+    shape is tested (``_reaches``) keep the outcome for up to 64 voxels of
+    their box as bits (``bits``, one word per row) for ``_fill_pass``; larger
+    ones are tested again there (storing every pair would double the build's
+    memory).  rng (6,), tp (TRI_SETUP,): scratch."""
+    res = (rx, ry, rz)
+    cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
+    one = np.uint64(1)
+    for q in range(rows.shape[0]):
+        i = rows[q]
         inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng)
         if not inside:
             continue
         tested = spans >= 2
-        if tested and (rng[3] - rng[0] + 1) * (rng[4] - rng[1] + 1) * (rng[5] - rng[2] + 1) > 64:
-            _shape_setup(codes, tri, i, tp)  # tested again past its 64 bits
+        shape = _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp) if tested else SHAPE_BOX
         j = 0
         for iz in range(rng[2], rng[5] + 1):
             for iy in range(rng[1], rng[4] + 1):
+                y, z, row_ok, row = _row(shape, tp, grid_box, res, cw, eps, iy, iz)
+                for ix in range(rng[0], rng[3] + 1):
+                    if tested:
+                        keep = _reaches(shape, codes, tri, sph, cone, tp, row_ok, row, i, grid_box, res, cw, eps, ix, y, z)
+                        if keep and j < 64:
+                            bits[q] |= one << np.uint64(j)
+                        j += 1
+                        if not keep:
+                            continue
+                    counts[(iz * ry + iy) * rx + ix + 1] += 1
+
+
+@njit(**KERNEL)
+def _fill_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rng, tp, bits, cursor, items):
+    """items[cursor[c]...]: the rows listed in voxel c, ascending, each
+    voxel's range as ``_count_pass`` counted it (cursor: its first entry,
+    advanced).  Works each item's voxel range out again rather than keeping
+    it: fresh memory costs more than the arithmetic."""
+    res = (rx, ry, rz)
+    cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
+    one = np.uint64(1)
+    for q in range(rows.shape[0]):
+        i = rows[q]
+        inside, spans = _item_ranges(boxes, i, grid_box, res, eps, rng)
+        if not inside:
+            continue
+        tested = spans >= 2
+        big = tested and (rng[3] - rng[0] + 1) * (rng[4] - rng[1] + 1) * (rng[5] - rng[2] + 1) > 64
+        shape = _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp) if big else SHAPE_BOX  # past its 64 bits
+        j = 0
+        for iz in range(rng[2], rng[5] + 1):
+            for iy in range(rng[1], rng[4] + 1):
+                y, z, row_ok, row = _row(shape, tp, grid_box, res, cw, eps, iy, iz)
                 for ix in range(rng[0], rng[3] + 1):
                     if tested:
                         if j < 64:
-                            keep = (bits[i] >> np.uint64(j)) & one != 0
+                            keep = (bits[q] >> np.uint64(j)) & one != 0
                         else:
-                            keep = _reaches(codes, tri, sph, cone, tp, i, grid_box, res, cw, eps, ix, iy, iz)
+                            keep = _reaches(shape, codes, tri, sph, cone, tp, row_ok, row, i, grid_box, res, cw, eps, ix, y, z)
                         j += 1
                         if not keep:
                             continue
                     c = (iz * ry + iy) * rx + ix
                     items[cursor[c]] = i
                     cursor[c] += 1
-    return counts, items
 
 
 def no_shapes(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -470,7 +550,8 @@ def fill_cells(item_boxes, grid_box, res, eps: float | None = None, shapes=None)
         raise ValueError(f"fill_cells: resolution {res} must be >= 1 on every axis")
     e = pad_epsilon(gbox) if eps is None else float(eps)
     codes, tri, sph, cone = no_shapes(len(boxes)) if shapes is None else shapes
-    return _fill_kernel(boxes, np.ascontiguousarray(codes, dtype=np.int64), tri, sph, cone, gbox, rx, ry, rz, e)
+    return _fill_kernel(boxes, np.ascontiguousarray(codes, dtype=np.int64), np.arange(len(boxes), dtype=np.int64),
+                        tri, sph, cone, gbox, rx, ry, rz, e)
 
 
 def check_grid_accel(accel, n_prims: int) -> None:

@@ -74,25 +74,41 @@ def _renamed(items, prim_slot):
 
 
 @njit(**JIT)
-def touched_lines(items, cell_start, slot_of, nt):
-    """The cache lines (LINE_BYTES) of triangle rows (TRI_BYTES each, the
-    triangle in slot s at byte TRI_BYTES s) that the voxel lists touch, each
-    voxel's counted once: the memory a ray crossing every voxel would read for
-    its triangles.  Triangle ``it`` of ``items`` takes slot ``slot_of[it]``
-    (empty: slot ``it``)."""
-    seen = np.full((TRI_BYTES * nt) // LINE_BYTES + 2, -1, np.int64)
-    total = 0
+def touched_lines(items, cell_start, prim_slot, nt):
+    """(scene, slotted): the cache lines (LINE_BYTES) of triangle rows
+    (TRI_BYTES each, the triangle in slot s at byte TRI_BYTES s) that the
+    voxel lists touch, each voxel's counted once, with every triangle in the
+    slot of its scene index and in slot ``prim_slot[it]``: the memory a ray
+    crossing every voxel would read for its triangles under either order.
+
+    One pass over the lists, without a branch per item: a row spans one or
+    two lines, its first and last, and an entry that is not a triangle (a
+    child grid, a sphere, a cone) is counted against a spare line and not
+    added."""
+    spare = (TRI_BYTES * nt) // LINE_BYTES + 1
+    seen_scene = np.full(spare + 1, -1, np.int32)  # voxel ids fit 32 bits (layout: cell_start)
+    seen_slot = np.full(spare + 1, -1, np.int32)
+    scene = 0
+    slot = 0
     for c in range(cell_start.shape[0] - 1):
         for k in range(cell_start[c], cell_start[c + 1]):
             it = items[k]
-            if it < 0 or it >= nt:
-                continue
-            s = slot_of[it] if slot_of.shape[0] != 0 else it
-            for line in range((TRI_BYTES * s) // LINE_BYTES, (TRI_BYTES * s + TRI_BYTES - 1) // LINE_BYTES + 1):
-                if seen[line] != c:
-                    seen[line] = c
-                    total += 1
-    return total
+            tri = (it >= 0) & (it < nt)
+            p = it if tri else 0
+            s = prim_slot[p]
+            a0 = (TRI_BYTES * p) // LINE_BYTES if tri else spare
+            a1 = (TRI_BYTES * p + TRI_BYTES - 1) // LINE_BYTES if tri else spare
+            b0 = (TRI_BYTES * s) // LINE_BYTES if tri else spare
+            b1 = (TRI_BYTES * s + TRI_BYTES - 1) // LINE_BYTES if tri else spare
+            scene += tri & (seen_scene[a0] != c)
+            seen_scene[a0] = c
+            scene += tri & (seen_scene[a1] != c)
+            seen_scene[a1] = c
+            slot += tri & (seen_slot[b0] != c)
+            seen_slot[b0] = c
+            slot += tri & (seen_slot[b1] != c)
+            seen_slot[b1] = c
+    return scene, slot
 
 
 def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tuple[dict, dict]:
@@ -117,8 +133,7 @@ def slotted(scene, items: np.ndarray, cell_start: np.ndarray, order: str) -> tup
     stats = {"order": "morton"}
     if order == "auto":
         starts = np.ascontiguousarray(cell_start, dtype=np.int64)
-        stats["order_lines_scene"] = touched_lines(items, starts, prim_slot[:0], nt)
-        stats["order_lines_morton"] = touched_lines(items, starts, prim_slot, nt)
+        stats["order_lines_scene"], stats["order_lines_morton"] = touched_lines(items, starts, prim_slot, nt)
         if stats["order_lines_morton"] > (1.0 - MORTON_GAIN) * stats["order_lines_scene"]:
             return keep, {**stats, "order": "scene"}
     return {"items": _renamed(items, prim_slot), "slot_prim": slot_prim,

@@ -1,7 +1,7 @@
 """Where a query kernel's time goes, line by line: a sampling profile of the
 compiled numba code.
 
-    python -m core.bench.kernel_profile SCENE [--query closest|any|render] [--accel adaptive] [--size 256] [--seconds 10] [--top 25]
+    python -m core.bench.kernel_profile SCENE [--query closest|any|render|build] [--accel adaptive] [--size 256] [--seconds 10] [--top 25]
 
 SCENE is a scene file (NFF, OBJ, ...), an SPD name, or ``generator:size``
 (``teapot:160``): core.bench.primary.load_bench_scene.
@@ -10,7 +10,16 @@ order (core.bench.compare.primary_rays), or for ``--query any`` the shadow
 rays from their hits to every light (core.bench.compare.shadow_rays), or
 for ``--query render`` the scene's whole Whitted render at ``size`` x
 ``size`` (SPD shading, corner sampling: eye, shadow, reflected and refracted
-rays); one thread.
+rays), or for ``--query build`` the build of ``--accel`` (adaptive or
+regular: the samples of its binning kernel count,
+``core.accel._adaptive_grids.voxelize_family`` or
+``core.accel._grid_build._fill_kernel`` and what they call; the rest of the
+build is outside); one thread.
+
+With DWARF line tables numba keeps reference counts that its optimised build
+prunes: kernels that run with reference counting (the build's, unlike the
+queries') show NRT_incref / NRT_decref samples here, up to a quarter of the
+gears' build, that the real build does not pay.
 
 How: a child process sets ``NUMBA_DEBUGINFO=1`` and a numba cache of its
 own (a temporary folder, so the project's cached kernels are left alone and
@@ -52,7 +61,8 @@ FREQUENCY = 4000
 TOOLS = ("perf", "readelf", "objdump")
 #: Source file -> the part of a query or render its lines belong to.
 PARTS = {"_traverse.py": "traversal", "_robust.py": "traversal", "_bvh_kernels.py": "traversal",
-         "_packet.py": "traversal", "_prims.py": "primitive tests"}
+         "_packet.py": "traversal", "_prims.py": "primitive tests",
+         "_grid_build.py": "grid build", "_adaptive_grids.py": "grid build"}
 OTHER_PART = "ray tree, shading, ray set-up and the rest"
 
 
@@ -77,7 +87,16 @@ def _child(args) -> int:
     accel = build_accel(scene, args.accel)
     o, d = primary_rays(scene_camera(scene).with_size(args.size, args.size))
     with num_threads(1):
-        if args.query == "render":
+        if args.query == "build":
+            from core.accel import _adaptive_grids, _grid_build
+
+            kernels = {"adaptive": _adaptive_grids.voxelize_family, "regular": _grid_build._fill_kernel}
+            if args.accel not in kernels:
+                raise SystemExit(f"kernel_profile: --query build profiles the grid builds: --accel {' or '.join(kernels)}")
+            rays = scene.n_prims
+            run = lambda: build_accel(scene, args.accel)  # noqa: E731
+            kernel = kernels[args.accel]
+        elif args.query == "render":
             camera = scene_camera(scene).with_size(args.size, args.size)
             opts = RenderOptions(sampling="corners")
             stats = render_image(scene, accel, camera, opts, threads=1)[1]
@@ -239,8 +258,8 @@ def report(result: dict, top: int) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m core.bench.kernel_profile", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", help="a scene file, an SPD name, or generator:size (teapot:160)")
-    ap.add_argument("--query", choices=("closest", "any", "render"), default="closest",
-                    help="eye rays (closest), shadow rays (any) or a whole render (render)")
+    ap.add_argument("--query", choices=("closest", "any", "render", "build"), default="closest",
+                    help="eye rays (closest), shadow rays (any), a whole render (render) or the accel's build (build)")
     ap.add_argument("--accel", default="adaptive", help="accel kind (default adaptive)")
     ap.add_argument("--size", type=int, default=256, help="eye rays (or a render's pixels) per side (default 256)")
     ap.add_argument("--seconds", type=float, default=10.0, help="sampling time (default 10)")
@@ -260,8 +279,9 @@ def main(argv=None) -> int:
             raise SystemExit("kernel_profile: the profiled query failed (its error is above)")
         result = attribute(Path(tmp), Path(__file__).resolve().parents[1])
         run = json.loads((Path(tmp) / "run.json").read_text())
-    what = "render" if args.query == "render" else f"{args.query} query"
-    print(f"{args.scene}, {args.accel}, {what}: {run['calls']} calls of {run['rays']} rays\n")
+    what = {"render": "render", "build": "build"}.get(args.query, f"{args.query} query")
+    of = "primitives" if args.query == "build" else "rays"
+    print(f"{args.scene}, {args.accel}, {what}: {run['calls']} calls of {run['rays']} {of}\n")
     print(report(result, args.top))
     return 0
 

@@ -55,3 +55,14 @@ def test_a_profile_of_a_render_splits_into_traversal_tests_and_the_rest(capsys):
     blocks = _table(out, "function: block")
     assert abs(sum(blocks.values()) + outside - 100) < 0.05 * len(blocks) + 0.1
     assert any(label.startswith("_trace_tree") for label in blocks)  # the ray tree's own lines are found
+
+
+def test_a_profile_of_the_adaptive_build_lands_in_its_binning(capsys):
+    assert kernel_profile.main(["teapot:6", "--query", "build", "--seconds", "2", "--top", "5"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"adaptive, build: \d+ calls of \d+ primitives", out)
+    parts = _table(out, "part")
+    assert parts["grid build"] > 5  # a small scene's build is mostly Python and the merge, outside
+    blocks = _table(out, "function: block")
+    assert blocks.get("_count_pass", 0) + blocks.get("_tri_cell", 0) + blocks.get("_tri_row", 0) > 2
+    assert "voxelize_family" in blocks and "_fill_pass" in blocks
