@@ -29,7 +29,6 @@ from core.accel._grid_build import (
     MAX_REFS_PER_ITEM,
     THIN,
     _fill_kernel,
-    count_refs,
     fit_refs,
 )
 
@@ -248,11 +247,10 @@ def _plan_subgrid(rows, a0, a1, ibox, member, nsmall, sbox, density, cells_left,
             vbox[p] = ibox[rows[t]]
             p += 1
     veps = pad_epsilon(sb)
-    rx, ry, rz = fit_refs(vbox[:nsmall], sb, res[0], res[1], res[2], veps, MAX_REFS_PER_ITEM * nsmall)
+    rx, ry, rz, refs = fit_refs(vbox[:nsmall], sb, res[0], res[1], res[2], veps, MAX_REFS_PER_ITEM * nsmall)
     sres[0], sres[1], sres[2] = rx, ry, rz
     sc = rx * ry * rz
-    srefs = count_refs(vbox[:nsmall], sb, rx, ry, rz, veps) if sc > 1 else 0
-    return sc, srefs, slack
+    return sc, refs if sc > 1 else 0, slack
 
 
 @njit(**JIT)

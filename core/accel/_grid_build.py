@@ -414,17 +414,20 @@ def count_refs(boxes, grid_box, rx, ry, rz, eps):
 
 @njit(**JIT)
 def fit_refs(boxes, grid_box, rx, ry, rz, eps, max_refs):
-    """(rx, ry, rz) coarsened, the longest axis halved at a time, until the
-    grid's references (``count_refs``) are at most ``max_refs``; a single
-    voxel always fits (an item is listed at most once there)."""
-    while rx * ry * rz > 1 and count_refs(boxes, grid_box, rx, ry, rz, eps) > max_refs:
+    """(rx, ry, rz, refs): the resolution coarsened, the longest axis halved
+    at a time, until the grid's references (``count_refs``) are at most
+    ``max_refs`` (a single voxel always fits: an item is listed at most once
+    there), and refs, its ``count_refs`` at the resolution returned."""
+    refs = count_refs(boxes, grid_box, rx, ry, rz, eps)
+    while rx * ry * rz > 1 and refs > max_refs:
         if rx >= ry and rx >= rz:
             rx = max(1, rx // 2)
         elif ry >= rz:
             ry = max(1, ry // 2)
         else:
             rz = max(1, rz // 2)
-    return rx, ry, rz
+        refs = count_refs(boxes, grid_box, rx, ry, rz, eps)
+    return rx, ry, rz, refs
 
 
 @njit(**JIT)

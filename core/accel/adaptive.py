@@ -395,7 +395,7 @@ def _flatten(bounds, shapes, root, prim_grid, parent, n_local, max_objects, max_
         res = full if slack >= 0 else grid_resolution(boxes[g], len(icode), density, left)
         # Heavily overlapping items: coarsen so the voxel lists stay O(items).
         res = np.array(fit_refs(ibox, boxes[g], *res, pad_epsilon(boxes[g]),
-                                MAX_REFS_PER_ITEM * max(len(icode), 1)), np.int64)
+                                MAX_REFS_PER_ITEM * max(len(icode), 1))[:3], np.int64)
         # Subvoxel grids numbered from n_local here, renumbered when the families are joined.
         gb, gr, gl, cnt, its, margin = _ag.voxelize_family(
             boxes[g], res, ibox, icode, is_prim, tri, sph, cone, max_objects, max_levels,

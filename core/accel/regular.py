@@ -66,7 +66,7 @@ def build(scene, *, resolution: str = "cubic", density: float = 1.0, max_cells: 
     else:
         res = grid_resolution(box, n, density, max_cells)
     # Heavily overlapping primitives: coarsen so the item lists stay O(n).
-    res = fit_refs(scene.prim_bounds(), box, *res, pad_epsilon(box), MAX_REFS_PER_ITEM * max(n, 1))
+    res = fit_refs(scene.prim_bounds(), box, *res, pad_epsilon(box), MAX_REFS_PER_ITEM * max(n, 1))[:3]
     stop_if(cancelled, "the regular grid's binning")
     shapes = (np.arange(n, dtype=np.int64), *scene_shapes(scene))
     cell_start, items = fill_cells(scene.prim_bounds(), box, res, shapes=shapes)
