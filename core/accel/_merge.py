@@ -41,16 +41,6 @@ def union_half_area(a, b):
 
 
 @njit(**JIT)
-def union_half_area_rows(box, i, j):
-    """``union_half_area`` of rows i and j of box (k, 6), read in place (no
-    row views: the merge kernels call it once per candidate pair)."""
-    x = max(box[i, 3], box[j, 3]) - min(box[i, 0], box[j, 0])
-    y = max(box[i, 4], box[j, 4]) - min(box[i, 1], box[j, 1])
-    z = max(box[i, 5], box[j, 5]) - min(box[i, 2], box[j, 2])
-    return x * y + (x + y) * z
-
-
-@njit(**JIT)
 def half_areas(box):
     """float64 (k,): half surface areas of box (k, 6)."""
     out = np.empty(box.shape[0])
@@ -127,7 +117,7 @@ def best_neighbours(order, box, area, count, radius, f, amax, by_density):
         i = order[p]
         for q in range(p + 1, min(k, p + radius + 1)):
             j = order[q]
-            a = union_half_area_rows(box, i, j)
+            a = union_half_area(box[i], box[j])
             s = area[i] + area[j]
             if may_merge(a, area[i], area[j], count[i], count[j], f, amax, by_density):
                 d = a / s
@@ -174,7 +164,7 @@ def merge_pass(best, ratio, box, area, count, f, amax, by_density):
         b = _find(root, best[e])
         if a == b:
             continue
-        u = union_half_area_rows(box, a, b)
+        u = union_half_area(box[a], box[b])
         if may_merge(u, area[a], area[b], count[a], count[b], f, amax, by_density):
             if b < a:
                 a, b = b, a
