@@ -349,9 +349,9 @@ SHAPE_BOX, SHAPE_TRI, SHAPE_SPHERE, SHAPE_CONE = 0, 1, 2, 3  #: ``_shape_setup``
 
 
 @njit(**INLINE)
-def _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp):
-    """What the voxels of item i in a grid (box, voxel edges cw, pad eps)
-    test (see the module doc): SHAPE_TRI with its ``_tri_setup`` in tp,
+def _shape_setup(codes, tri, sph, cone, i, half, tp):
+    """What the voxels of item i in a grid (``_half_sides`` half) test (see
+    the module doc): SHAPE_TRI with its ``_tri_setup`` in tp,
     SHAPE_SPHERE, SHAPE_CONE, or SHAPE_BOX for an item without a shape test
     (listed wherever its box is)."""
     p = codes[i]
@@ -360,7 +360,7 @@ def _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp):
     if p < 0 or p >= nt + ns + cone.shape[0]:
         return SHAPE_BOX
     if p < nt:
-        _tri_setup(tri, p, _half_sides(grid_box, cw, eps), tp)
+        _tri_setup(tri, p, half, tp)
         return SHAPE_TRI
     return SHAPE_SPHERE if p < nt + ns else SHAPE_CONE
 
@@ -462,6 +462,7 @@ def _count_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, r
     memory).  rng (6,), tp (TRI_SETUP,): scratch."""
     res = (rx, ry, rz)
     cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
+    half = _half_sides(grid_box, cw, eps)
     one = np.uint64(1)
     for q in range(rows.shape[0]):
         i = rows[q]
@@ -469,7 +470,7 @@ def _count_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, r
         if not inside:
             continue
         tested = spans >= 2
-        shape = _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp) if tested else SHAPE_BOX
+        shape = _shape_setup(codes, tri, sph, cone, i, half, tp) if tested else SHAPE_BOX
         j = 0
         for iz in range(rng[2], rng[5] + 1):
             for iy in range(rng[1], rng[4] + 1):
@@ -493,6 +494,7 @@ def _fill_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rn
     it: fresh memory costs more than the arithmetic."""
     res = (rx, ry, rz)
     cw = ((grid_box[3] - grid_box[0]) / rx, (grid_box[4] - grid_box[1]) / ry, (grid_box[5] - grid_box[2]) / rz)
+    half = _half_sides(grid_box, cw, eps)
     one = np.uint64(1)
     for q in range(rows.shape[0]):
         i = rows[q]
@@ -501,7 +503,7 @@ def _fill_pass(boxes, codes, rows, tri, sph, cone, grid_box, rx, ry, rz, eps, rn
             continue
         tested = spans >= 2
         big = tested and (rng[3] - rng[0] + 1) * (rng[4] - rng[1] + 1) * (rng[5] - rng[2] + 1) > 64
-        shape = _shape_setup(codes, tri, sph, cone, i, grid_box, cw, eps, tp) if big else SHAPE_BOX  # past its 64 bits
+        shape = _shape_setup(codes, tri, sph, cone, i, half, tp) if big else SHAPE_BOX  # past its 64 bits
         j = 0
         for iz in range(rng[2], rng[5] + 1):
             for iy in range(rng[1], rng[4] + 1):
