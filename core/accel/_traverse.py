@@ -48,7 +48,7 @@ traversal hands it the grids too fine for a packet, lane by lane).
 Frame layout (row d of the scratch stacks):
 
 - ``istack[d]``: grid id, voxel steps left on x, y, z, item cursor, item end,
-  steps left, cell (the voxel's index into ``cell_start``)
+  cell (the voxel's index into ``cell_start``)
 - ``fstack[d]``: tMax x, y, z, tDelta x, y, z, t_lim, voxel entry t
 
 A voxel whose bit in ``cell_bits`` is clear is empty and stepped over
@@ -58,7 +58,10 @@ Step directions are not stored: they are the signs of the ray's direction
 (0 for a component that is 0.0 or -0.0, which then never steps).  The voxel is
 kept as its cell index, moved by +-1, +-rx or +-rx*ry per step, and as the
 number of voxels left before the grid's far side on each axis, so a step is an
-add, a decrement and a sign test.
+add, a decrement and a sign test.  That bounds a grid's walk too: every step
+takes one of the three counts down and the walk stops once one is below 0,
+so a ray whose t arithmetic went wrong (NaN or inf tMax, which always step one
+axis) still leaves after at most rx + ry + rz + 6 steps.
 """
 
 from __future__ import annotations
@@ -184,7 +187,7 @@ def _axis_setup(lo, cs, inv_cs, r, inv, t0, p):
 def _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0):
     """DDA set-up of grid g of ``acc`` for the ray entering it at t0: (cell,
     voxels left on x, y, z, cell strides of a y and a z step, tMax x, y, z,
-    tDelta x, y, z, steps allowed)."""
+    tDelta x, y, z)."""
     box = acc.grid_box
     cs = acc.grid_cell
     rx = acc.grid_res[g, 0]
@@ -194,7 +197,7 @@ def _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t0):
     iy, ny, tmy, tdy = _axis_setup(box[g, 1], cs[g, 1], cs[g, 4], ry, idy, t0, oy + t0 * dy)
     iz, nz, tmz, tdz = _axis_setup(box[g, 2], cs[g, 2], cs[g, 5], rz, idz, t0, oz + t0 * dz)
     cell = acc.grid_cell0[g] + (iz * ry + iy) * rx + ix
-    return (cell, nx, ny, nz, sty * rx, stz * rx * ry, tmx, tmy, tmz, tdx, tdy, tdz, rx + ry + rz + 3)
+    return cell, nx, ny, nz, sty * rx, stz * rx * ry, tmx, tmy, tmz, tdx, tdy, tdz
 
 
 @njit(**KERNEL)
@@ -304,8 +307,8 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
 
     # --- Enter grid g0 (the root, for a whole query).
     g = g0
-    (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
-     steps_left) = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, t_in)
+    cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz,
+                                                                    stx, sty, stz, t_in)
     t_lim = t_out
     t_vin = t_in
     cnt[STAT_GRID_ENTRIES] += 1
@@ -387,8 +390,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
             istack[depth, 3] = nz
             istack[depth, 4] = cursor
             istack[depth, 5] = end
-            istack[depth, 6] = steps_left
-            istack[depth, 7] = cell
+            istack[depth, 6] = cell
             fstack[depth, 0] = tmx
             fstack[depth, 1] = tmy
             fstack[depth, 2] = tmz
@@ -399,8 +401,8 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
             fstack[depth, 7] = t_vin
             depth += 1
             g = cg
-            (cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz,
-             steps_left) = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz, stx, sty, stz, c0)
+            cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy,
+                                                                            idz, stx, sty, stz, c0)
             t_lim = c1
             t_vin = c0
             cnt[STAT_GRID_ENTRIES] += 1
@@ -432,8 +434,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
             t_vin = tmz
             tmz += tdz
             done = nz < 0
-        steps_left -= 1
-        if not (done | (steps_left <= 0) | (t_vin > t_lim + T_MARGIN * abs(t_vin))):
+        if not (done | (t_vin > t_lim + T_MARGIN * abs(t_vin))):
             cursor = -1
             continue
 
@@ -447,8 +448,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
         nz = istack[depth, 3]
         cursor = istack[depth, 4]
         end = istack[depth, 5]
-        steps_left = istack[depth, 6]
-        cell = istack[depth, 7]
+        cell = istack[depth, 6]
         tmx = fstack[depth, 0]
         tmy = fstack[depth, 1]
         tmz = fstack[depth, 2]
