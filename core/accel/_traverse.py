@@ -49,7 +49,7 @@ Frame layout (row d of the scratch stacks):
 
 - ``istack[d]``: grid id, voxel steps left on x, y, z, item cursor, item end,
   cell (the voxel's index into ``cell_start``)
-- ``fstack[d]``: tMax x, y, z, tDelta x, y, z, t_lim, voxel entry t
+- ``fstack[d]``: tMax x, y, z, tDelta x, y, z, t_lim
 
 A voxel whose bit in ``cell_bits`` is clear is empty and stepped over
 without reading ``cell_start`` (a table 64 times larger).
@@ -310,7 +310,6 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
     cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz,
                                                                     stx, sty, stz, t_in)
     t_lim = t_out
-    t_vin = t_in
     cnt[STAT_GRID_ENTRIES] += 1
     depth = 0
     cursor = -1
@@ -398,13 +397,11 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
             fstack[depth, 4] = tdy
             fstack[depth, 5] = tdz
             fstack[depth, 6] = t_lim
-            fstack[depth, 7] = t_vin
             depth += 1
             g = cg
             cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy,
                                                                             idz, stx, sty, stz, c0)
             t_lim = c1
-            t_vin = c0
             cnt[STAT_GRID_ENTRIES] += 1
             cursor = -1
             descended = True
@@ -419,7 +416,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
         if tmx <= tmy and tmx <= tmz:
             cell += stx
             nx -= 1
-            t_vin = tmx
+            t_vin = tmx  # the new voxel's entry t
             tmx += tdx
             done = nx < 0
         elif tmy <= tmz:
@@ -456,7 +453,6 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
         tdy = fstack[depth, 4]
         tdz = fstack[depth, 5]
         t_lim = min(fstack[depth, 6], t_best)
-        t_vin = fstack[depth, 7]
         rx = grid_res[g, 0]
         cy = sty * rx
         cz = stz * rx * grid_res[g, 1]
