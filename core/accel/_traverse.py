@@ -297,20 +297,19 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
     cone = geom.cone
     cone_inside = geom.cone_inside
     nts = nt + ns
-    # Counts of the hot paths in locals (a test, a voxel), the rest added to
-    # the counters where they happen: three fewer live values in the loop
-    # bought 1.02-1.05x on eye rays and 1.04-1.07x on shadow rays (no counts
-    # at all, 1.04-1.06x / 1.10-1.11x: benchmarks/PAPER_TABLES.md).
     n_tri = 0
+    n_sph = 0
+    n_cone = 0
     n_steps = 0
     n_empty = 0
+    n_entries = 0
 
     # --- Enter grid g0 (the root, for a whole query).
     g = g0
     cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy, idz,
                                                                     stx, sty, stz, t_in)
     t_lim = t_out
-    cnt[STAT_GRID_ENTRIES] += 1
+    n_entries += 1
     depth = 0
     cursor = -1
     end = -1
@@ -342,10 +341,10 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
                     n_tri += 1
                     t = hit_triangle_pre(tri, it, w, tmin, hi)
                 elif it < nts:
-                    cnt[STAT_TESTS_SPHERE] += 1
+                    n_sph += 1
                     t = hit_sphere(sph, sph_inside, it - nt, ox, oy, oz, dx, dy, dz, tmin, hi)
                 else:
-                    cnt[STAT_TESTS_CONE] += 1
+                    n_cone += 1
                     t = hit_cone(cone, cone_inside, it - nts, ox, oy, oz, dx, dy, dz, tmin, hi)
                 if t < t_best or (t == t_best and slot_before(slot_prim, it, p_best)):
                     t_best = t
@@ -402,7 +401,7 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
             cell, nx, ny, nz, cy, cz, tmx, tmy, tmz, tdx, tdy, tdz = _enter(acc, g, ox, oy, oz, dx, dy, dz, idx, idy,
                                                                             idz, stx, sty, stz, c0)
             t_lim = c1
-            cnt[STAT_GRID_ENTRIES] += 1
+            n_entries += 1
             cursor = -1
             descended = True
             break
@@ -458,8 +457,11 @@ def grid_walk(geom, acc, scratch, stamp, ox, oy, oz, dx, dy, dz, tmin, tmax, sha
         cz = stz * rx * grid_res[g, 1]
 
     cnt[STAT_TESTS_TRI] += n_tri
+    cnt[STAT_TESTS_SPHERE] += n_sph
+    cnt[STAT_TESTS_CONE] += n_cone
     cnt[STAT_STEPS] += n_steps
     cnt[STAT_EMPTY] += n_empty
+    cnt[STAT_GRID_ENTRIES] += n_entries
     if p_best < 0:
         return INF, -1
     return t_best, p_best
