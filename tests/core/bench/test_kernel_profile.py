@@ -20,13 +20,13 @@ def _table(out: str, header: str) -> dict:
 def test_lines_get_their_function_and_labelled_block():
     blocks = kernel_profile._Blocks(TRAVERSE.parent)
     lines = TRAVERSE.read_text().splitlines()
-    step = next(i for i, l in enumerate(lines, 1) if "steps_left -= 1" in l)
+    step = next(i for i, l in enumerate(lines, 1) if "nx -= 1" in l)
     child = next(i for i, l in enumerate(lines, 1) if "ok, c0, c1 = slab(" in l)
     setup = next(i for i, l in enumerate(lines, 1) if "int((p - lo) * inv_cs)" in l)
     assert blocks.label("_traverse.py", step) == "grid_walk: Voxel done"
     assert blocks.label("_traverse.py", child) == "grid_walk: A child grid"
     assert blocks.label("_traverse.py", setup) == "_axis_setup"
-    assert blocks.source("_traverse.py", step) == "steps_left -= 1"
+    assert blocks.source("_traverse.py", step) == "nx -= 1"
 
 
 def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(capsys):
