@@ -103,11 +103,12 @@ class Workers:
         return self.procs[name].poll() is None
 
     def wait_ready(self, names) -> None:
+        """Until RQ lists every one of ``names`` on the queue (whoever else it lists)."""
         from rq import Queue, Worker
 
         q = Queue(self.queue, connection=self.redis)
         deadline = time.monotonic() + WORKER_START_S
-        while {w.name for w in Worker.all(queue=q)} < {self.name(n) for n in names}:
+        while not {self.name(n) for n in names} <= {w.name for w in Worker.all(queue=q)}:
             for name in names:
                 if self.procs[name].poll() is not None:
                     raise AssertionError(f"worker {name} exited with {self.procs[name].returncode}")

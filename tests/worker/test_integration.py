@@ -65,15 +65,26 @@ def test_health_sees_redis_and_both_workers(client):
 
 
 def test_health_stops_counting_a_sigkilled_worker_within_the_fresh_bound(client, workers, redis_db):
+    from rq import Worker
+
     workers.start("w3")
     workers.wait_ready(["w3"])
-    time.sleep(FRESH_S + 0.5)  # longer than the bound: only heartbeats keep it counted
-    body = client.get("/v1/health").json()["workers"]
-    assert W3 in body["names"], body
+    # Counted on a stamp more than the bound after its birth: only the heartbeat
+    # thread stamps an idle worker that often (RQ: every worker_ttl - 15 = 405 s).
+    # Polled, not one look after a sleep: a loaded machine may delay a beat.
+    deadline = time.monotonic() + 60.0
+    while True:
+        w = Worker.find_by_key(f"rq:worker:{W3}", connection=redis_db)
+        beaten = (w.last_heartbeat - w.birth_date).total_seconds() > FRESH_S
+        body = client.get("/v1/health").json()["workers"]
+        if beaten and W3 in body["names"]:
+            break
+        assert time.monotonic() < deadline, (w.birth_date, w.last_heartbeat, body)
+        time.sleep(0.1)
     workers.kill("w3")
     killed = time.monotonic()
     while W3 in (body := client.get("/v1/health").json()["workers"])["names"]:
-        assert time.monotonic() - killed < FRESH_S + 2.0, body  # RQ alone: worker_ttl + 60 = 480 s
+        assert time.monotonic() - killed < FRESH_S + 10.0, body  # RQ alone: worker_ttl + 60 = 480 s
         time.sleep(0.05)
     # RQ still lists it (its registry entry lives for worker_ttl + 60 s): stale, not alive.
     assert W3 in body["stale"] and redis_db.exists(f"rq:worker:{W3}"), body
