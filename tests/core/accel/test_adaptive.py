@@ -294,6 +294,19 @@ def test_best_neighbours_match_naive():
     assert np.all(plain[dense < 0] >= -1) and (dense >= 0).sum() < (plain >= 0).sum()
 
 
+@pytest.mark.parametrize("n, span", [(0, 1), (1, 1), (7, 1), (5000, 3), (5000, 2**16), (5000, 2**63)])
+def test_radix_argsort_is_numpys_stable_argsort(n, span):
+    # Few distinct keys (ties everywhere), keys differing in low bytes only, and random 63-bit keys.
+    keys = np.random.default_rng(n).integers(0, span, n, dtype=np.uint64)
+    assert np.array_equal(_merge.radix_argsort(keys), np.argsort(keys, kind="stable"))
+
+
+def test_ratio_order_is_the_stable_argsort_of_the_ratios():
+    # 0.0 and -0.0 tie, subnormals and inf sort as numbers.
+    ratio = np.array([1.5, 0.0, np.inf, 0.25, -0.0, 1.5, 0.5, 2.0 ** -1074, 1e300, np.inf, 0.0])
+    assert np.array_equal(_merge.ratio_order(ratio), np.argsort(ratio, kind="stable"))
+
+
 def test_merging_reaches_a_fixed_point_of_eq1_eq2():
     scene = clustered_scene(9, n_tri=800)
     bounds = np.ascontiguousarray(scene.prim_bounds())
