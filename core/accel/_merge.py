@@ -209,8 +209,8 @@ def radix_argsort(keys):
     """int64 (k,): the stable argsort of uint64 ``keys`` (k,), the order
     ``np.argsort(keys, kind="stable")`` gives: an LSD radix sort, a byte a
     pass, the keys moving with their indices; a byte every key shares is
-    skipped.  5x numba's mergesort on the 1.6M-triangle teapot's first
-    merge pass (0.28 s to 0.05 s for its 1,637,408 edges)."""
+    skipped.  On the 1.6M-triangle teapot's first merge pass it sorts the
+    1,637,408 edges in 0.07 s, where numba's mergesort took 0.16 s."""
     n = keys.shape[0]
     counts = np.zeros((8, 256), np.int64)
     byte = np.uint64(255)
