@@ -212,20 +212,22 @@ def radix_argsort(keys):
     skipped.  On the 1.6M-triangle teapot's first merge pass it sorts the
     1,637,408 edges in 0.07 s, where numba's mergesort took 0.16 s."""
     n = keys.shape[0]
+    idx = np.arange(n)
+    if n == 0:
+        return idx
     counts = np.zeros((8, 256), np.int64)
     byte = np.uint64(255)
     for i in range(n):
         key = keys[i]
         for b in range(8):
             counts[b, (key >> np.uint64(8 * b)) & byte] += 1
-    idx = np.arange(n)
     key_now = keys.copy()
     idx_next = np.empty(n, np.int64)
     key_next = np.empty(n, np.uint64)
     for b in range(8):
         shift = np.uint64(8 * b)
         c = counts[b]
-        if n == 0 or c[(key_now[0] >> shift) & byte] == n:
+        if c[(key_now[0] >> shift) & byte] == n:
             continue
         start = 0
         for d in range(256):

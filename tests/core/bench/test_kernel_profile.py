@@ -33,8 +33,9 @@ def test_a_profile_of_eye_rays_lands_in_the_traversal_and_the_triangle_test(caps
     assert kernel_profile.main(["tetra:3", "--size", "128", "--seconds", "2", "--top", "10"]) == 0
     out = capsys.readouterr().out
     samples, outside = re.search(r"(\d+) samples, ([\d.]+)% outside the kernel", out).groups()
-    assert int(samples) > 1000 and float(outside) < 20  # 2 s at 4 kHz, nearly all in the kernel (16k rays a call: at 4k,
-    # a call's Python set-up took 28 % of the samples on a loaded machine)
+    # 2 s at 4 kHz, nearly all in the kernel (16k rays a call: at 4k, a call's
+    # Python set-up took 28 % of the samples on a loaded machine).
+    assert int(samples) > 1000 and float(outside) < 20
     blocks = _table(out, "function: block")
     assert blocks["hit_triangle_pre"] > 2 and blocks["grid_walk: Voxel done"] > 2
     assert 80 < sum(blocks.values()) <= 100.05
